@@ -86,6 +86,12 @@ class Codec:
             if all(isinstance(slot, int) for slot in self._slots)
             else None
         )
+        # ... and encodes in one: raw = (value - offset) / scale, rounded and saturated unless float
+        self._pack_items = (
+            tuple((self.signal_names[i], *self._scales[i], self._float[i], *self._raw_range[i]) for i in self._slots)  # type: ignore[index]
+            if self._items is not None
+            else None
+        )
 
     def _compile(self, message: Message) -> str:
         whole: dict[int, tuple[int, str]] = {}  # byte offset -> (signal index, struct code)
@@ -119,6 +125,11 @@ class Codec:
 
     def encode(self, values: Mapping[str, float]) -> bytes:
         """The payload for `values` (physical units, every signal given)."""
+        if self._pack_items is not None:
+            return self._struct.pack(*[
+                (values[name] - offset) / scale if is_float else min(max(round((values[name] - offset) / scale), low), high)
+                for name, scale, offset, is_float, low, high in self._pack_items
+            ])  # fmt: skip
         raw = [self._raw(i, values[name]) for i, name in enumerate(self.signal_names)]
         packed = []
         for slot in self._slots:

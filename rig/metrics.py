@@ -57,10 +57,11 @@ class _Stat:
     square_integral: float = 0.0
     duration: float = 0.0
 
-    def add(self, x: float, dt: float) -> None:
-        self.peak = max(self.peak, abs(x))
-        self.square_integral += x * x * dt
-        self.duration += dt
+    def add(self, x: np.ndarray, dt: np.ndarray) -> None:
+        if len(x):
+            self.peak = max(self.peak, float(np.abs(x).max()))
+            self.square_integral += float(np.dot(x * x, dt))
+            self.duration += float(dt.sum())
 
     def as_dict(self) -> dict[str, float]:
         rms = math.sqrt(self.square_integral / self.duration) if self.duration > 0 else abs(self.peak)
@@ -75,14 +76,21 @@ class _IdStats:
     bits: int = 0
 
 
-def wrap_angle(a: float) -> float:
+def wrap_angle(a: float | np.ndarray) -> float | np.ndarray:
     """To [-pi, pi): a heading error of a full turn is no heading error."""
     return (a + math.pi) % (2 * math.pi) - math.pi
 
 
+BLOCK = 1000  # samples (plant steps or frames) buffered before they are folded in with numpy
+
+
 class Metrics:
     """Accumulates the run's figures; the tracking ones (tilt, heading and velocity error)
-    only after `settling_time`, the others over the whole run."""
+    only after `settling_time`, the others over the whole run.
+
+    Samples are buffered as tuples and folded into the figures a block at a time with numpy:
+    per sample that is one tuple append instead of a dozen Python float operations, at 1 kHz
+    plus every frame a large part of a lockstep step. Every reader folds first."""
 
     # Plant signals read by plant_step: FMU input and output names.
     SIGNALS = ("alpha", "theta", "v", "tau_L", "tau_R", "friction_use", "slipping", "fallen")
@@ -95,17 +103,19 @@ class Metrics:
         self.tilt, self.heading_error, self.velocity_error = _Stat(), _Stat(), _Stat()
         self.torque = {"tau_L": _Stat(), "tau_R": _Stat()}
         self.friction_use_peak = 0.0
-        self.fall_time: float | None = None
+        self._fall_time: float | None = None
         self.slip_events = 0
         self.slip_time = 0.0
         self._slipping = False
+        self._steps: list[tuple[float, ...]] = []  # (t, *SIGNALS, v_ref, theta_ref), not yet folded
         # bus
+        self._frames: list[tuple[float, int, int]] = []  # (t, bits, ID or -1 for an error frame)
         self._frame_t = 0.0
         self._window_index = 0
         self._window_bits = 0
         self._loads: list[float] = []  # closed windows
         self.bits = 0
-        self.frames = 0
+        self._frame_count = 0
         self.error_frames = 0
         self._ids: dict[int, _IdStats] = {}
 
@@ -113,22 +123,10 @@ class Metrics:
 
     def plant_step(self, t: float, plant: Mapping[str, float], v_ref: float, theta_ref: float) -> None:
         """One plant sample: `plant` maps at least SIGNALS to values (booleans as bool or 0/1)."""
-        dt = 0.0 if self._t is None else t - self._t
-        self._t = t
-        if t >= self.settling_time:
-            self.tilt.add(plant["alpha"], dt)
-            self.heading_error.add(wrap_angle(plant["theta"] - theta_ref), dt)
-            self.velocity_error.add(plant["v"] - v_ref, dt)
-        for name, stat in self.torque.items():
-            stat.add(plant[name], dt)
-        self.friction_use_peak = max(self.friction_use_peak, plant["friction_use"])
-        slipping = bool(plant["slipping"])
-        if slipping:
-            self.slip_time += dt
-            self.slip_events += not self._slipping
-        self._slipping = slipping
-        if self.fall_time is None and plant["fallen"]:
-            self.fall_time = t
+        self._steps.append((t, plant["alpha"], plant["theta"], plant["v"], plant["tau_L"], plant["tau_R"],
+                            plant["friction_use"], plant["slipping"], plant["fallen"], v_ref, theta_ref))  # fmt: skip
+        if len(self._steps) >= BLOCK:
+            self._fold_steps()
 
     def frame(
         self,
@@ -141,33 +139,87 @@ class Metrics:
     ) -> None:
         """One frame on the bus at time t (run time: simulated in lockstep). A frame earlier than
         the current window (out of order) counts in the current window."""
-        bits = _frame_bits(dlc, is_remote, is_error, is_extended_id)
-        index = self._window_of(t)
-        if index > self._window_index:
-            self._close_windows(index)
-        self._window_bits += bits
-        self.bits += bits
-        self.frames += 1
-        self._frame_t = max(self._frame_t, t)
-        if is_error:
-            self.error_frames += 1
+        self._frames.append((t, _frame_bits(dlc, is_remote, is_error, is_extended_id), -1 if is_error else arbitration_id))
+        if len(self._frames) >= BLOCK:
+            self._fold_frames()
+
+    def _fold_steps(self) -> None:
+        if not self._steps:
             return
-        ids = self._ids.setdefault(arbitration_id, _IdStats(first=t))
-        ids.count += 1
-        ids.last = t
-        ids.bits += bits
+        a = np.array(self._steps, dtype=float)
+        self._steps.clear()
+        t, alpha, theta, v, tau_L, tau_R, friction_use, slipping, fallen, v_ref, theta_ref = a.T
+        # each sample's value over the time since the previous sample; the first sample has none
+        dt = np.diff(t, prepend=t[0] if self._t is None else self._t)
+        self._t = float(t[-1])
+        settled = t >= self.settling_time
+        self.tilt.add(alpha[settled], dt[settled])
+        self.heading_error.add(wrap_angle(theta[settled] - theta_ref[settled]), dt[settled])
+        self.velocity_error.add(v[settled] - v_ref[settled], dt[settled])
+        self.torque["tau_L"].add(tau_L, dt)
+        self.torque["tau_R"].add(tau_R, dt)
+        self.friction_use_peak = max(self.friction_use_peak, float(friction_use.max()))
+        slip = slipping != 0
+        self.slip_time += float(dt[slip].sum())
+        self.slip_events += int(np.count_nonzero(slip & ~np.concatenate(([self._slipping], slip[:-1]))))
+        self._slipping = bool(slip[-1])
+        if self._fall_time is None and fallen.any():
+            self._fall_time = float(t[np.argmax(fallen != 0)])
+
+    def _fold_frames(self) -> None:
+        if not self._frames:
+            return
+        t, bits, ids = (np.array(c) for c in zip(*self._frames))
+        self._frames.clear()
+        # The nudge puts a frame at k * window (k * 0.1 is not exact in binary) in window k; a frame
+        # earlier than the latest window seen counts in that window.
+        index = np.maximum(np.floor(t / self.window + 1e-9).astype(np.int64), self._window_index)
+        index = np.maximum.accumulate(index)
+        per_window = np.bincount(index - self._window_index, weights=bits)
+        per_window[0] += self._window_bits
+        self._loads += (per_window[:-1] / self._capacity).tolist()
+        self._window_index += len(per_window) - 1
+        self._window_bits = int(per_window[-1])
+        self.bits += int(bits.sum())
+        self._frame_count += len(t)
+        self._frame_t = max(self._frame_t, float(t.max()))
+        errors = ids < 0
+        self.error_frames += int(errors.sum())
+        t, bits, ids = t[~errors], bits[~errors], ids[~errors]
+        for can_id in np.unique(ids).tolist():
+            mine = ids == can_id
+            at = t[mine]
+            stats = self._ids.setdefault(can_id, _IdStats(first=float(at[0])))
+            stats.count += len(at)
+            stats.last = float(at[-1])
+            stats.bits += int(bits[mine].sum())
+
+    def _fold(self) -> None:
+        self._fold_steps()
+        self._fold_frames()
+
+    @property
+    def fall_time(self) -> float | None:
+        self._fold_steps()
+        return self._fall_time
+
+    @property
+    def frames(self) -> int:
+        self._fold_frames()
+        return self._frame_count
 
     # -- results ---------------------------------------------------------------------------------
 
     @property
     def end_time(self) -> float:
+        self._fold()
         return max(self._t or 0.0, self._frame_t)
 
     def bus_load_series(self) -> tuple[np.ndarray, np.ndarray]:
         """(window start times [s], bus load per window [fraction of the bitrate]) for the windows
         that end by end_time: a last, partial window would understate the load, so it is left out
         (its frames still count in the mean)."""
-        n = self._window_of(self.end_time)
+        n = max(math.floor(self.end_time / self.window + 1e-9), 0)
         loads = [*self._loads, self._window_bits / self._capacity][:n]
         loads += [0.0] * (n - len(loads))
         return np.arange(n) * self.window, np.array(loads)
@@ -175,6 +227,7 @@ class Metrics:
     def bus_snapshot(self, span: float = 1.0) -> dict:
         """The bus since the previous snapshot (load over the last `span` s of closed windows), cheap
         enough to publish every second; the docs/telemetry-schema/bus.schema.json fields."""
+        self._fold()
         recent = self._loads[-max(1, round(span / self.window)) :]
         last = getattr(self, "_snapshot", {"frames": 0, "errors": 0, "ids": {}})
         ids = {i: s.count for i, s in self._ids.items()}
@@ -190,6 +243,7 @@ class Metrics:
         return snap
 
     def summary(self) -> dict:
+        self._fold()
         starts, loads = self.bus_load_series()
         worst = int(np.argmax(loads)) if len(loads) else None
         duration = self.end_time
@@ -197,7 +251,7 @@ class Metrics:
             "duration": duration,
             "settling_time": self.settling_time,
             "fell": self.fall_time is not None,
-            "fall_time": self.fall_time,
+            "fall_time": self._fall_time,
             "tilt": self.tilt.as_dict(),
             "heading_error": self.heading_error.as_dict(),
             "velocity_error": self.velocity_error.as_dict(),
@@ -231,13 +285,3 @@ class Metrics:
     @property
     def _capacity(self) -> float:
         return self.bitrate * self.window
-
-    def _window_of(self, t: float) -> int:
-        # The nudge puts a frame at k * window (k * 0.1 is not exact in binary) in window k.
-        return max(int(math.floor(t / self.window + 1e-9)), 0)
-
-    def _close_windows(self, index: int) -> None:
-        self._loads.append(self._window_bits / self._capacity)
-        self._loads += [0.0] * (index - self._window_index - 1)
-        self._window_index = index
-        self._window_bits = 0

@@ -166,6 +166,7 @@ class ODriveAxis:
                 self._timers.append(_Timer(cmd, period))
         self._timer_origin = t0 + phase
         self._clock = 1.0 + clock_drift_ppm * 1e-6
+        self._next_due = -math.inf  # the earliest timer time: computed at the first update
 
     def _prefix(self, node: str) -> str:
         prefixes = {m.name.split("_", 1)[0] for m in self.db.messages if node in m.senders}
@@ -219,11 +220,15 @@ class ODriveAxis:
         to the body; return the cyclic frames due since the last call, stamped with their
         own timer times (their encoder values back-extrapolated to those times)."""
         self._phi, self._phi_dot, self._phi_t = phi, phi_dot, t
+        if t < self._next_due:  # most plant steps: no frame due
+            self._advance(t)
+            return []
         due = []
         for timer in self._timers:
-            while (tk := self._timer_origin + timer.k * timer.period * self._clock) <= t:
+            while (tk := self._timer_time(timer)) <= t:
                 due.append((tk, timer.command))
                 timer.k += 1
+        self._next_due = min((self._timer_time(timer) for timer in self._timers), default=math.inf)
         due.sort(key=lambda d: d[0])
         frames = []
         for tk, command in due:
@@ -231,6 +236,9 @@ class ODriveAxis:
             frames.append(self._frame(command, tk))
         self._advance(t)
         return frames
+
+    def _timer_time(self, timer: _Timer) -> float:
+        return self._timer_origin + timer.k * timer.period * self._clock
 
     def _frame(self, command: str, t: float) -> can.Message:
         codec = self._codecs[command]
