@@ -7,6 +7,7 @@ value-reference arrays ready, which keeps each step to two C calls.
 
 from __future__ import annotations
 
+import ctypes
 import shutil
 from collections.abc import Iterable, Mapping
 from pathlib import Path
@@ -64,11 +65,16 @@ class Plant:
         self._in_vr = (fmi2ValueReference * len(INPUTS))(*[self.variables[n].valueReference for n in INPUTS])
         self._in_buf = (fmi2Real * len(INPUTS))()
         # The hot path calls the binary's functions directly: fmpy's checked wrappers cost more
-        # than the step itself. Their argument types are the ones fmpy declared.
+        # than the step itself. Their argument types are the ones fmpy declared. Through PyDLL the
+        # calls keep the GIL: they take microseconds, and releasing it would hand it to another
+        # thread (a real-time run's controller) for up to a switch interval at every call.
         dll = self._fmu.dll
+        lib = ctypes.PyDLL(dll._name, handle=dll._handle)
         self._c = self._fmu.component
-        self._do_step, self._set_real = dll.fmi2DoStep, dll.fmi2SetReal
-        self._get_real, self._get_boolean = dll.fmi2GetReal, dll.fmi2GetBoolean
+        self._do_step, self._set_real, self._get_real, self._get_boolean = (
+            _same_signature(getattr(lib, name), getattr(dll, name))
+            for name in ("fmi2DoStep", "fmi2SetReal", "fmi2GetReal", "fmi2GetBoolean")
+        )
 
     # -- set-up -------------------------------------------------------------------------------
 
@@ -164,6 +170,11 @@ class Plant:
 
     def _last_log(self) -> str:
         return self.log[-1] if self.log else "(no message)"
+
+
+def _same_signature(function, declared):  # noqa: ANN001, ANN202 - ctypes function objects
+    function.argtypes, function.restype = declared.argtypes, declared.restype
+    return function
 
 
 def _logging_callbacks(log: list[str]) -> fmi2CallbackFunctions:

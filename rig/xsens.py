@@ -34,6 +34,8 @@ import numpy as np
 
 from .can_db import Frame, RigDatabase, rig_database
 
+_DRAW_BLOCK = 256  # samples' noise drawn at once
+
 CHANNELS = ("Roll", "Pitch", "Yaw", "GyrX", "GyrY", "GyrZ", "AccX", "AccY", "AccZ")
 
 
@@ -85,10 +87,11 @@ class XsensMTi:
             if unknown:
                 raise ValueError(f"{name}: unknown channels {sorted(unknown)}; use {CHANNELS}")
         self.noise_ratio = noise_ratio
-        self.noise_std = np.array([(noise_std or {}).get(c, 0.0) for c in CHANNELS])
-        self.bias = np.array([(bias or {}).get(c, 0.0) for c in CHANNELS])
+        self.noise_std = tuple((noise_std or {}).get(c, 0.0) for c in CHANNELS)
+        self.bias = tuple((bias or {}).get(c, 0.0) for c in CHANNELS)
         self.status_word = status_word
         self.rng = np.random.default_rng(seed)
+        self._draws: list[list[float]] = []  # the Generator's normals, drawn a block of samples at a time
 
         self._codecs = sorted(
             (self.db.codec(n) for n in ("SampleTime", "GroupCounter", "StatusWord", "Quaternion", "EulerAngles", "RateOfTurn", "Acceleration")),
@@ -112,8 +115,8 @@ class XsensMTi:
         gyro: body-frame rate [rad/s] x3, accel: body-frame specific force [m/s^2] x3."""
         if self._origin + self._k * self.period * self._clock > t:
             return []  # most plant steps: no sample due
-        truth = np.array([0.0, math.degrees(alpha), _wrap_deg(math.degrees(theta)), *gyro, *accel], dtype=float)
-        if truth.shape != (len(CHANNELS),):
+        truth = (0.0, math.degrees(alpha), _wrap_deg(math.degrees(theta)), *gyro, *accel)
+        if len(truth) != len(CHANNELS):
             raise ValueError("gyro and accel must have three components each")
         frames: list[can.Message] = []
         while (tk := self._origin + self._k * self.period * self._clock) <= t:
@@ -121,9 +124,14 @@ class XsensMTi:
             self._k += 1
         return frames
 
-    def _sample(self, tk: float, truth: np.ndarray) -> list[can.Message]:
-        std = np.sqrt(self.noise_std**2 + (self.noise_ratio * truth) ** 2)
-        roll, pitch, yaw, gx, gy, gz, ax, ay, az = (truth + self.bias + std * self.rng.standard_normal(truth.size)).tolist()
+    def _sample(self, tk: float, truth: tuple[float, ...]) -> list[can.Message]:
+        if not self._draws:  # the same stream as nine draws per sample; numpy per 9-vector costs more
+            self._draws = self.rng.standard_normal((_DRAW_BLOCK, len(CHANNELS))).tolist()[::-1]
+        r = self.noise_ratio
+        roll, pitch, yaw, gx, gy, gz, ax, ay, az = (
+            x + b + math.sqrt(s * s + (r * x) ** 2) * n
+            for x, b, s, n in zip(truth, self.bias, self.noise_std, self._draws.pop(), strict=True)
+        )
         q = quaternion_from_euler(math.radians(roll), math.radians(pitch), math.radians(yaw))
         euler = [math.degrees(a) for a in euler_from_quaternion(q)]
         ticks = round((tk - self._t0) / self._tick) % self._tick_wrap  # samples fall on clock ticks
