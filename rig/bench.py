@@ -14,6 +14,8 @@ versions, load average) is part of the record.
     D  telemetry    C with Zenoh telemetry on in its default configuration (no subscriber)
     E  real time    the default scenario (telemetry as it says) paced to the wall clock at
                     1 kHz: lateness and overruns
+    E0 floor        beside each E run, the same pacing with an empty step: the lateness the
+                    machine itself gives (a figure of E cannot be better than this)
     F  scale        C at growing durations, each in a fresh process (time linear, memory flat);
                     and the worst bus load at 100, 200 and 500 Hz control
 
@@ -46,6 +48,7 @@ from fmpy.simulation import Recorder
 from controllers.lqr import Reference
 from controllers.on_truth import lqr_feedback
 
+from .master import Lateness, _sleep_until
 from .plant import INPUTS
 from .resources import fmu_path
 from .run import run_scenario
@@ -183,6 +186,21 @@ def rig_run(scenario: Scenario, must_stay_up: bool = True) -> dict[str, Any]:
     return {**result.summary, "call_wall_s": wall, "call_cpu_s": cpu}
 
 
+def pacing_floor(seconds: float, step: float) -> dict[str, Any]:
+    """E's floor: the real-time loop's pacing (absolute deadlines, sleep then spin) with no work
+    in the step. Its lateness is the machine's and the OS's, which no step can beat: a figure
+    of E is only as good as this one measured beside it."""
+    lateness = Lateness()
+    anchor = time.perf_counter()
+    for k in range(round(seconds / step)):
+        deadline = anchor + k * step
+        _sleep_until(deadline)
+        late = time.perf_counter() - deadline
+        lateness.values.append(late)
+        lateness.overruns += late > step
+    return lateness.summary(step)
+
+
 def scale_child(sim_s: float) -> None:
     """F, in a fresh process: one lockstep run of `sim_s` seconds, printed as one JSON line with
     this process's peak RSS, so the figure is that run's and nothing else's. The call's CPU time
@@ -279,8 +297,10 @@ def run_bench(plan: Plan, log: Callable[[str], None] = lambda m: None) -> dict[s
         if summary["metrics"]["fell"]:
             notes.append(f"E repeat {i + 1}: the robot fell (lateness is still the loop's)")
         rt = summary["realtime"]
+        floor = pacing_floor(plan.realtime_s, realtime.rig.step)
         for key in ("p50_us", "p99_us", "max_us", "overruns", "steps"):
             add(f"realtime.{key}", rt[key])
+            add(f"realtime_floor.{key}", floor[key])
 
     scale_runs: dict[float, list[dict[str, float]]] = {s: [] for s in plan.scale_s}
     for i in range(plan.scale_repeats):
@@ -302,6 +322,8 @@ def run_bench(plan: Plan, log: Callable[[str], None] = lambda m: None) -> dict[s
     out["realtime"]["overruns_worst"] = max(runs["realtime.overruns"])
     out["realtime"]["steps_expected"] = round(plan.realtime_s / realtime.rig.step)
     out["realtime"]["telemetry"] = realtime.rig.telemetry
+    out["realtime_floor"] = {k: med[f"realtime_floor.{k}"] for k in ("p50_us", "p99_us", "max_us", "overruns", "steps")}
+    out["realtime_floor"]["overruns_worst"] = max(runs["realtime_floor.overruns"])
     out["scale"] = []
     for sim_s, rs in scale_runs.items():
         entry = {k: statistics.median(r[k] for r in rs) for k in ("wall_s", "call_s", "call_cpu_s", "peak_rss_mb")}
@@ -316,7 +338,7 @@ def run_bench(plan: Plan, log: Callable[[str], None] = lambda m: None) -> dict[s
 
 def targets(r: dict[str, Any]) -> list[dict[str, Any]]:
     """The goals beside the figures; `pass` is None when the figure could not be measured."""
-    rt, scale = r["realtime"], r["scale"]
+    rt, floor, scale = r["realtime"], r["realtime_floor"], r["scale"]
     per_s = [e["wall_per_sim_s"] for e in scale]
     mem = scale[-1]["peak_rss_mb"] / scale[0]["peak_rss_mb"]
     tel = r["telemetry_ratio"]
@@ -326,6 +348,9 @@ def targets(r: dict[str, Any]) -> list[dict[str, Any]]:
         {"name": "D/C telemetry on vs off", "value": tel, "target": ">= 0.95", "pass": None if tel is None else tel >= 0.95},
         {"name": "E lateness p99 [us]", "value": rt["p99_us"], "target": "< 200", "pass": rt["p99_us"] < 200.0},
         {"name": "E overruns, worst run", "value": rt["overruns_worst"], "target": "== 0", "pass": rt["overruns_worst"] == 0},
+        {"name": "E0 floor: empty loop p99 [us]", "value": floor["p99_us"], "target": "< 200", "pass": floor["p99_us"] < 200.0},
+        {"name": "E0 floor: overruns, worst run", "value": floor["overruns_worst"], "target": "== 0",
+         "pass": floor["overruns_worst"] == 0},
         {"name": "F peak RSS largest/smallest", "value": mem, "target": "<= 1.10", "pass": mem <= 1.10},
         {"name": "F wall per sim s max/min", "value": max(per_s) / min(per_s), "target": "<= 1.10",
          "pass": max(per_s) / min(per_s) <= 1.10},
@@ -362,6 +387,9 @@ def table(r: dict[str, Any]) -> str:
              row("E lateness max [us]", "realtime.max_us"),
              row("E overruns", "realtime.overruns", "{:.0f}"),
              row("E steps", "realtime.steps", "{:.0f}"),
+             row("E0 empty loop lateness p99 [us]", "realtime_floor.p99_us"),
+             row("E0 empty loop lateness max [us]", "realtime_floor.max_us"),
+             row("E0 empty loop overruns", "realtime_floor.overruns", "{:.0f}"),
              "", "  F scale (fresh process per run):"]  # fmt: skip
     for e in r["scale"]:
         lines.append(f"    {e['sim_s']:>7g} s simulated: loop {e['wall_s']:8.2f} s ({1000 * e['wall_per_sim_s']:.1f} ms "

@@ -150,7 +150,7 @@ class Rig:
         self.lateness = Lateness()
         self.columns = [*INPUTS, *self.plant.real_outputs, *self.plant.bool_outputs]
         self._y = self._read_outputs()
-        self._u = np.zeros(len(INPUTS))
+        self._u = [0.0] * len(INPUTS)
         self._fallen_seen = False
         self._slipping = False
         self.wall_time = 0.0
@@ -212,21 +212,21 @@ class Rig:
 
         dist = self._disturbances_at(t)
         faults.plant_inputs(t, dist, y)
-        self._u[:] = [self.drives["L"].torque, self.drives["R"].torque, *(dist[n] for n in INPUTS[2:])]
+        self._u = u = [self.drives["L"].torque, self.drives["R"].torque, *(dist[n] for n in INPUTS[2:])]
         if self._tilt_pulse and self._tilt_pulse[0] <= t < self._tilt_pulse[0] + TILT_STEP_PULSE:
-            self._u[INPUTS.index("tau_dist_pitch")] += self._tilt_pulse[1]
-        self.plant.set_inputs(self._u)
+            u[INPUTS.index("tau_dist_pitch")] += self._tilt_pulse[1]
+        self.plant.set_inputs(u)
         self.plant.step(h)
         t1 = self.plant.time
         self._y = y = self._read_outputs()
         self.record.plant_row(t1, self._row())
         ref = self._reference_at(t1)
-        y["tau_L"], y["tau_R"] = self._u[0], self._u[1]
+        y["tau_L"], y["tau_R"] = u[0], u[1]
         self.metrics.plant_step(t1, y, ref.v, ref.theta)
         self._watch_plant(t1)
         if self._telemetry_on:
             self.telemetry.plant(t1, y)
-            self.telemetry.inputs(t1, dict(zip(INPUTS, self._u.tolist())))
+            self.telemetry.inputs(t1, dict(zip(INPUTS, u)))
         if t1 >= self._next_second - 1e-9:
             self._next_second += 1.0
             self._publish_second(t1)
@@ -361,7 +361,7 @@ class Rig:
         return y
 
     def _row(self) -> list[float]:
-        return [*self._u.tolist(), *self._reals, *self._bools]
+        return [*self._u, *self._reals, *self._bools]
 
     def _watch_plant(self, t: float) -> None:
         y = self._y

@@ -256,7 +256,7 @@ class ODriveAxis:
         """Run the watchdog and the current loop up to t (never backwards)."""
         if t <= self._t:
             return
-        if self.armed and self.watchdog_timeout and t - self._last_feed > self.watchdog_timeout:
+        if self.state == self._CLOSED_LOOP and self.watchdog_timeout and t - self._last_feed > self.watchdog_timeout:
             t_trip = max(self._last_feed + self.watchdog_timeout, self._t)
             self._lag(t_trip)
             self._disarm(t_trip, self._WATCHDOG, "watchdog")
@@ -266,15 +266,16 @@ class ODriveAxis:
     def _lag(self, t: float) -> None:
         dt = t - self._t
         if dt > 0:
-            self._iq += (self._torque_setpoint() / self.torque_constant - self._iq) * -math.expm1(
-                -dt / self.current_time_constant
-            )
+            error = self._torque_setpoint() / self.torque_constant - self._iq
+            if error:  # an idle drive (no current, none asked) is most of some runs
+                self._iq += error * -math.expm1(-dt / self.current_time_constant)
             self._t = t
 
     def _torque_setpoint(self) -> float:
-        if not (self.armed and self.control_mode == self._TORQUE_CONTROL and self.input_mode == self._PASSTHROUGH):
+        if not (self.state == self._CLOSED_LOOP and self.control_mode == self._TORQUE_CONTROL
+                and self.input_mode == self._PASSTHROUGH):  # fmt: skip
             return 0.0
-        limit = self.torque_limit
+        limit = self.current_limit * self.torque_constant
         return min(max(self.input_torque, -limit), limit)
 
     def _disarm(self, t: float, error: int, event: str) -> None:

@@ -52,6 +52,10 @@ def test_realtime_figures(bench):
     assert 0 <= rt["p50_us"] <= rt["p99_us"] <= rt["max_us"]
     assert isinstance(rt["overruns_worst"], int) and 0 <= rt["overruns"] <= rt["overruns_worst"] <= rt["steps"]
     assert isinstance(rt["telemetry"], bool)
+    floor = bench["realtime_floor"]
+    assert floor["steps"] == rt["steps_expected"]
+    assert 0 <= floor["p50_us"] <= floor["p99_us"] <= floor["max_us"]
+    assert isinstance(floor["overruns_worst"], int) and 0 <= floor["overruns"] <= floor["overruns_worst"]
 
 
 def test_scale_has_increasing_durations_and_real_figures(bench):
@@ -72,7 +76,7 @@ def test_machine_and_targets(bench):
     m = bench["machine"]
     assert m["cores"] >= 1 and m["python"].count(".") == 2 and m["fmpy"] and m["python_can"]
     names = [t["name"] for t in bench["targets"]]
-    assert len(names) == 7 and len(set(names)) == 7
+    assert len(names) == 9 and len(set(names)) == 9
     for t in bench["targets"]:
         assert t["pass"] in (True, False, None) and isinstance(t["target"], str)
         assert (t["pass"] is None) == (t["value"] is None), t
