@@ -8,13 +8,15 @@ its figures by adding an entry, not code. The panels drawn are named in the PNG'
 own text chunks (`report_panels`), which is how a test knows what the figure holds.
 
 Drawn with matplotlib's Agg canvas directly (no pyplot), so it needs no display
-and leaves the caller's matplotlib backend alone. Long runs are reduced to a
-min/max envelope of at most MAX_POINTS points per line, which keeps every peak
-that plain subsampling could drop.
+and leaves the caller's matplotlib backend alone. plant.csv is read a block of
+rows at a time and each signal reduced on the way to a min/max envelope of at
+most MAX_POINTS points (which keeps every peak that plain subsampling could
+drop), so drawing a 1000 s run takes no more memory than a 10 s one.
 """
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 from collections.abc import Callable, Mapping, Sequence
@@ -31,6 +33,7 @@ from .metrics import Metrics
 from .scenario import Scenario
 
 MAX_POINTS = 5000
+BLOCK_ROWS = 100_000  # plant.csv rows parsed at a time (about 30 MB of floats)
 COLUMNS = ("time", "alpha", "theta", "v", "tau_L", "tau_R", "friction_use")
 # plant.csv columns the derived signals need; a record without them just draws fewer lines
 OPTIONAL_COLUMNS = ("x", "y", "phi_L", "phi_R", "F_lat")
@@ -40,15 +43,25 @@ PANELS_KEY, CONTROLLER_KEY = "wiprig panels", "wiprig controller"  # report.png 
 DEG = math.degrees(1.0)
 
 
-def read_csv(path: Path, columns: Sequence[str] | None = None) -> dict[str, np.ndarray]:
-    """The named columns (all when None) of a record CSV, ignoring a last line cut short by a crash."""
+def _scan(path: Path) -> tuple[list[str], int]:
+    """(header, number of complete rows): a last line cut short by a crash is not a row."""
     with open(path, "rb") as f:
         header = f.readline().decode().rstrip("\n").split(",")
         rows = sum(chunk.count(b"\n") for chunk in iter(lambda: f.read(1 << 20), b""))
-    columns = header if columns is None else list(columns)
+    return header, rows
+
+
+def _check_columns(path: Path, header: Sequence[str], columns: Sequence[str]) -> None:
     missing = [c for c in columns if c not in header]
     if missing:
         raise ValueError(f"{path}: no column(s) {missing}")
+
+
+def read_csv(path: Path, columns: Sequence[str] | None = None) -> dict[str, np.ndarray]:
+    """The named columns (all when None) of a record CSV, ignoring a last line cut short by a crash."""
+    header, rows = _scan(path)
+    columns = header if columns is None else list(columns)
+    _check_columns(path, header, columns)
     if rows == 0:
         return {c: np.empty(0) for c in columns}
     data = np.loadtxt(path, delimiter=",", skiprows=1, max_rows=rows, usecols=[header.index(c) for c in columns], ndmin=2)
@@ -60,13 +73,77 @@ def read_plant_csv(path: Path, columns: Sequence[str]) -> dict[str, np.ndarray]:
     return read_csv(path, columns)
 
 
-def envelope(t: np.ndarray, y: np.ndarray, max_points: int = MAX_POINTS) -> tuple[np.ndarray, np.ndarray]:
-    """(t, y) reduced to each bucket's minimum and maximum, at most max_points points."""
-    if len(t) <= max_points:
+def _bucket(rows: int, max_points: int) -> int:
+    """Rows per envelope bucket: 1 (every row kept) when the rows fit in max_points."""
+    return 1 if rows <= max_points else math.ceil(rows / (max_points // 2))
+
+
+def _reduce(t: np.ndarray, y: np.ndarray, bucket: int) -> tuple[np.ndarray, np.ndarray]:
+    if bucket == 1:
         return t, y
-    starts = np.arange(0, len(t), math.ceil(len(t) / (max_points // 2)))
+    starts = np.arange(0, len(t), bucket)
     lo, hi = np.minimum.reduceat(y, starts), np.maximum.reduceat(y, starts)
     return np.repeat(t[starts], 2), np.column_stack([lo, hi]).ravel()
+
+
+def envelope(t: np.ndarray, y: np.ndarray, max_points: int = MAX_POINTS) -> tuple[np.ndarray, np.ndarray]:
+    """(t, y) reduced to each bucket's minimum and maximum, at most max_points points."""
+    return _reduce(t, y, _bucket(len(t), max_points))
+
+
+@dataclass
+class Reduced:
+    """Signals of plant.csv as drawn: min/max envelopes against time, and for x-y plots the first
+    sample of every bucket."""
+
+    envelopes: dict[str, tuple[np.ndarray, np.ndarray]]
+    samples: dict[str, np.ndarray]
+
+    def __getitem__(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        return self.envelopes[name]
+
+
+def reduce_plant(path: Path, scenario: Scenario, columns: Sequence[str], derived: Sequence[str] = (),
+                 max_points: int = MAX_POINTS, block_rows: int = BLOCK_ROWS) -> Reduced:  # fmt: skip
+    """`columns` of plant.csv and the DERIVED signals `derived`, read and reduced a block of rows at
+    a time. Blocks hold whole buckets, so the envelope is the one of the whole series; each block
+    after the first starts with the previous one's last row, for the rates' backward difference.
+    A derived signal whose inputs the record lacks is left out."""
+    header, rows = _scan(path)
+    columns = ["time", *(c for c in columns if c != "time")]
+    _check_columns(path, header, columns)
+    bucket = _bucket(rows, max_points)
+    block = bucket * max(1, block_rows // bucket)
+    names = [*columns, *derived]
+    pieces: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {n: [] for n in names}
+    samples: dict[str, list[np.ndarray]] = {n: [] for n in names}
+    usecols = [header.index(c) for c in columns]
+    previous: np.ndarray | None = None
+    with open(path, "rb") as f:
+        f.readline()
+        for first in range(0, rows, block):
+            lines = itertools.islice(f, min(block, rows - first))  # exactly these rows, nothing read ahead
+            data = np.loadtxt(lines, delimiter=",", usecols=usecols, ndmin=2)
+            overlap = previous is not None
+            rows_here = np.vstack([previous, data]) if overlap else data
+            previous = data[-1:]
+            values: dict[str, np.ndarray] = {c: rows_here[:, i] for i, c in enumerate(columns)}
+            for name in derived:
+                if name in pieces:
+                    try:
+                        values[name] = DERIVED[name](values, scenario)
+                    except KeyError:  # the record lacks an input of this signal
+                        del pieces[name], samples[name]
+            t = values["time"][overlap:]
+            for name in pieces:
+                y = values[name][overlap:]
+                pieces[name].append(_reduce(t, y, bucket))
+                samples[name].append(y[::bucket])
+    empty = (np.empty(0), np.empty(0))
+    return Reduced(
+        envelopes={n: tuple(np.concatenate(a) for a in zip(*p)) if p else empty for n, p in pieces.items()},  # type: ignore[misc]
+        samples={n: np.concatenate(p) if p else np.empty(0) for n, p in samples.items()},
+    )
 
 
 # -- signals derived from plant.csv and the scenario --------------------------------------------
@@ -88,12 +165,19 @@ def _rate(t: np.ndarray, y: np.ndarray) -> np.ndarray:
     return np.concatenate([[0.0], np.diff(y) / np.diff(t)]) if len(t) > 1 else np.zeros_like(y)
 
 
-Derived = Callable[[Mapping[str, np.ndarray], Scenario], np.ndarray]
+def _refs(p: dict[str, np.ndarray], s: Scenario) -> np.ndarray:
+    """references() at p's times, computed once per block (a Python call per row)."""
+    if "_references" not in p:
+        p["_references"] = references(p["time"], s)
+    return p["_references"]
+
+
+Derived = Callable[[dict[str, np.ndarray], Scenario], np.ndarray]
 DERIVED: dict[str, Derived] = {
-    "theta_ref": lambda p, s: references(p["time"], s)[:, 2],
-    "v_ref": lambda p, s: references(p["time"], s)[:, 1],
-    "heading_error": lambda p, s: np.remainder(p["theta"] - references(p["time"], s)[:, 2] + math.pi, 2 * math.pi) - math.pi,
-    "position_error": lambda p, s: distance(p, s) - references(p["time"], s)[:, 0],
+    "theta_ref": lambda p, s: _refs(p, s)[:, 2],
+    "v_ref": lambda p, s: _refs(p, s)[:, 1],
+    "heading_error": lambda p, s: np.remainder(p["theta"] - _refs(p, s)[:, 2] + math.pi, 2 * math.pi) - math.pi,
+    "position_error": lambda p, s: distance(p, s) - _refs(p, s)[:, 0],
     "tau_L_rate": lambda p, s: _rate(p["time"], p["tau_L"]),
     "tau_R_rate": lambda p, s: _rate(p["time"], p["tau_R"]),
 }
@@ -167,19 +251,18 @@ COMMON_PANELS = ("tilt", "heading", "speed", "torque", "friction", "bus")
 def write_report(folder: Path, scenario: Scenario, metrics: Metrics | None) -> Path:
     """Draw `folder/report.png`; the status (and error) in its title come from `folder/summary.json`."""
     folder = Path(folder)
-    plant = read_csv(folder / "plant.csv", COLUMNS)
-    with open(folder / "plant.csv") as f:
-        header = f.readline().rstrip("\n").split(",")
-    extra = [c for c in OPTIONAL_COLUMNS if c in header]
-    if extra and len(plant["time"]):
-        plant |= read_csv(folder / "plant.csv", extra)
+    header, _ = _scan(folder / "plant.csv")
     summary_path = folder / "summary.json"
     summary = json.loads(summary_path.read_text()) if summary_path.is_file() else {"status": "running"}
     law = (summary.get("controller") or {}).get("name") or scenario.controller.name.replace("-", "_")
     controller_csv = folder / "controller.csv"
     internals = read_csv(controller_csv) if controller_csv.is_file() else None
     panels = CONTROLLER_PANELS.get(law, ()) if internals is not None else ()
-    t = plant["time"]
+    lines = [line for p in panels for line in p.lines]
+    columns = [*COLUMNS, *(c for c in OPTIONAL_COLUMNS if c in header),
+               *(x.column for x in lines if x.source == "plant" and x.column in header)]  # fmt: skip
+    derived = [x.column for x in lines if x.source == "derived"]
+    plant = reduce_plant(folder / "plant.csv", scenario, list(dict.fromkeys(columns)), list(dict.fromkeys(derived)))
 
     n = len(COMMON_PANELS) + len(panels)
     fig = Figure(figsize=(10, PANEL_HEIGHT * n), layout="constrained")
@@ -197,8 +280,8 @@ def write_report(folder: Path, scenario: Scenario, metrics: Metrics | None) -> P
     ax_tilt, ax_heading, ax_speed, ax_torque, ax_friction, ax_bus = axes[: len(COMMON_PANELS)]
 
     def plot(ax: Axes, name: str, scale: float = 1.0) -> np.ndarray:
-        te, ye = envelope(t, plant[name] * scale)
-        ax.plot(te, ye, linewidth=0.8, label=name)
+        te, ye = plant[name]
+        ax.plot(te, ye * scale, linewidth=0.8, label=name)
         return te
 
     te = plot(ax_tilt, "alpha", DEG)
@@ -230,7 +313,7 @@ def write_report(folder: Path, scenario: Scenario, metrics: Metrics | None) -> P
     ax_bus.set_ylim(bottom=0.0)
 
     for ax, panel in zip(axes[len(COMMON_PANELS):], panels):
-        _draw_panel(ax, panel, plant, internals or {}, scenario)
+        _draw_panel(ax, panel, plant, internals or {})
     if time_axes:
         time_axes[-1].set_xlabel("time [s]")
     else:
@@ -258,36 +341,33 @@ def report_panels(path: Path) -> tuple[str, list[str]]:
     return text.get(CONTROLLER_KEY, ""), text.get(PANELS_KEY, "").split()
 
 
-def _draw_panel(
-    ax: Axes, panel: Panel, plant: Mapping[str, np.ndarray], internals: Mapping[str, np.ndarray], scenario: Scenario
-) -> None:
+def _draw_panel(ax: Axes, panel: Panel, plant: Reduced, internals: Mapping[str, np.ndarray]) -> None:
     """One CONTROLLER_PANELS entry; a line whose data the record lacks is named in the panel instead."""
     missing = []
-    series = []
+    series = []  # (line, time envelope, value envelope, x-y samples)
     for line in panel.lines:
         if line.source == "controller":
             if line.column not in internals or not len(internals["time"]):
                 missing.append(line.column)
                 continue
-            x, y = internals["time"], internals[line.column]
+            x, y = envelope(internals["time"], internals[line.column])
+            sample = internals[line.column]
+        elif line.column in plant.envelopes:
+            x, y = plant[line.column]
+            sample = plant.samples[line.column]
         else:
-            try:
-                y = plant[line.column] if line.source == "plant" else DERIVED[line.column](plant, scenario)
-            except KeyError:
-                missing.append(line.column)
-                continue
-            x = plant["time"]
-        series.append((line, x, y * line.scale))
+            missing.append(line.column)
+            continue
+        series.append((line, x, y * line.scale, sample * line.scale))
     if panel.xy:
         if len(series) == 2:
-            ax.plot(series[0][2], series[1][2], linewidth=0.8, label="axle")
-            ax.plot(series[0][2][:1], series[1][2][:1], "o", markersize=4, label="start")
+            ax.plot(series[0][3], series[1][3], linewidth=0.8, label="axle")
+            ax.plot(series[0][3][:1], series[1][3][:1], "o", markersize=4, label="start")
             ax.set_aspect("equal", adjustable="datalim")
             ax.set_xlabel("x [m]")
     else:
-        for line, x, y in series:
-            xe, ye = envelope(x, y)
-            ax.plot(xe, ye, line.style, linewidth=0.8, label=line.label or line.column)
+        for line, x, y, _ in series:
+            ax.plot(x, y, line.style, linewidth=0.8, label=line.label or line.column)
     if missing:
         ax.text(0.01, 0.95, f"not in the record: {', '.join(missing)}", transform=ax.transAxes, va="top", fontsize=8)
     ax.set_ylabel(panel.ylabel)

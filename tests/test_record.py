@@ -14,7 +14,7 @@ import pytest
 
 from rig.metrics import Metrics, frame_bits
 from rig.record import RunRecord, run_folder
-from rig.report import read_plant_csv, write_report
+from rig.report import DERIVED, envelope, read_plant_csv, reduce_plant, write_report
 from rig.scenario import Scenario, load_scenario, model_info
 
 COLUMNS = [v.name for v in model_info().variables if v.kind == "input"] + [
@@ -275,6 +275,28 @@ def test_report_is_a_png(tmp_path: Path, scenario: Scenario) -> None:
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert png.stat().st_size > 10_000
     assert "report_error" not in json.loads((folder / "summary.json").read_text())
+
+
+def test_reading_a_block_at_a_time_gives_the_whole_series_envelope(tmp_path: Path, scenario: Scenario) -> None:
+    """The report's streamed reduction equals the envelope of the whole series read at once,
+    for a column and for a rate (whose backward difference spans the blocks' seams)."""
+    rng = np.random.default_rng(4)
+    n = 23_457
+    t = np.arange(n) * 1e-3
+    cols = {"alpha": rng.standard_normal(n), "tau_L": np.cumsum(rng.standard_normal(n))}
+    path = tmp_path / "plant.csv"
+    with open(path, "w") as f:
+        f.write("time,alpha,tau_L\n")
+        f.writelines(f"{a!r},{b!r},{c!r}\n" for a, b, c in zip(t.tolist(), cols["alpha"].tolist(), cols["tau_L"].tolist()))
+        f.write("23.457,0.1")  # a last line cut short by a crash is not a row
+    reduced = reduce_plant(path, scenario, ["alpha", "tau_L"], ["tau_L_rate"], max_points=500, block_rows=1_000)
+    whole = {"time": t, **cols}
+    expected = {"alpha": cols["alpha"], "tau_L": cols["tau_L"], "tau_L_rate": DERIVED["tau_L_rate"](whole, scenario)}
+    for name, y in expected.items():
+        te, ye = reduced[name]
+        xe, ze = envelope(t, y, max_points=500)
+        assert len(te) <= 500 and np.array_equal(te, xe) and np.allclose(ye, ze, rtol=0, atol=1e-9), name
+        assert ye.max() == pytest.approx(y.max()) and ye.min() == pytest.approx(y.min())
 
 
 def test_report_survives_a_cut_last_line_and_no_rows(tmp_path: Path, scenario: Scenario) -> None:
