@@ -33,7 +33,7 @@ from .metrics import Metrics
 from .scenario import Scenario
 
 MAX_POINTS = 5000
-BLOCK_ROWS = 100_000  # plant.csv rows parsed at a time (about 30 MB of floats)
+BLOCK_ROWS = 20_000  # plant.csv rows parsed at a time: a few MB, whatever the run's length
 COLUMNS = ("time", "alpha", "theta", "v", "tau_L", "tau_R", "friction_use")
 # plant.csv columns the derived signals need; a record without them just draws fewer lines
 OPTIONAL_COLUMNS = ("x", "y", "phi_L", "phi_R", "F_lat")
