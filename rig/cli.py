@@ -143,11 +143,13 @@ def parser() -> argparse.ArgumentParser:
 
     from .bench import register as register_bench
     from .compare import register as register_compare
+    from .fault_matrix import register as register_fault_matrix
     from .telemetry_cli import register as register_telemetry
 
     register_telemetry(sub)
     register_bench(sub)
     register_compare(sub)
+    register_fault_matrix(sub)
 
     c = sub.add_parser("cross-check", help="write the FMI cross-check compatibility folder")
     c.add_argument("--out", type=Path, default=Path("build/cross-check"), help="output folder")

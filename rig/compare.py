@@ -112,16 +112,40 @@ def score_record(folder: Path, scenario: Scenario) -> dict[str, float]:
     }
 
 
-def with_controller(scenario: Scenario, name: str, duration: float | None = None) -> Scenario:
+def with_controller(scenario: Scenario, name: str, duration: float | None = None, faults: Sequence[Any] = ()) -> Scenario:
     """`scenario` run by `name`: its own params if it is the scenario's controller, else TUNINGS
-    plus the scenario's model; telemetry off (a comparison publishes nothing)."""
+    plus the scenario's model; telemetry off (a comparison publishes nothing); `faults` (rig.faults
+    entries) added to the scenario's own."""
     doc = scenario.model_dump()
     params = doc["controller"]["params"]
     if name != scenario.controller.name:
         params = {**TUNINGS.get(name, {}), **({"model": params["model"]} if "model" in params else {})}
     doc["controller"] |= {"name": name, "params": params}
     doc["rig"] |= {"telemetry": False, **({"duration": duration} if duration else {})}
+    doc["fault"] = [*doc["fault"], *(f.model_dump() for f in faults)]
     return Scenario.model_validate(doc)
+
+
+def run_and_score(base: Scenario, name: str, folder: Path, duration: float | None = None, faults: Sequence[Any] = (),
+                  report: bool = True) -> Score:  # fmt: skip
+    """One rig run of `base` by controller `name` (with `faults`), recorded in `folder` and scored.
+    A run that falls, fails or cannot even start is a Score, not an exception: comparing
+    controllers is mostly about the ones that fail."""
+    score = Score(base.name, name, "error", folder)
+    try:
+        scenario = with_controller(base, name, duration, faults)
+        result = run_scenario(scenario, controller=name, out=folder, report=report)
+        metrics = result.summary.get("metrics") or {}
+        score.status, score.error = result.summary["status"], result.summary.get("error")
+        score.fall_time = metrics.get("fall_time")
+        score.figures = score_record(folder, scenario)
+    except Exception as e:  # noqa: BLE001 - a law that cannot start (bad params, no design) is a result
+        score.error = f"{type(e).__name__}: {e}"
+        folder.mkdir(parents=True, exist_ok=True)
+        (folder / "error.txt").write_text(traceback.format_exc())
+        if (folder / "plant.csv").is_file():
+            score.figures = score_record(folder, base)
+    return score
 
 
 def compare(
@@ -137,21 +161,7 @@ def compare(
     for scenario_name in scenarios:
         base = load_scenario(scenario_name)
         for name in controllers:
-            folder = out / "runs" / f"{base.name}--{name}"
-            score = Score(base.name, name, "error", folder)
-            try:
-                scenario = with_controller(base, name, duration)
-                result = run_scenario(scenario, controller=name, out=folder)
-                metrics = result.summary.get("metrics") or {}
-                score.status, score.error = result.summary["status"], result.summary.get("error")
-                score.fall_time = metrics.get("fall_time")
-                score.figures = score_record(folder, scenario)
-            except Exception as e:  # noqa: BLE001 - a law that cannot start (bad params, no design) is a result
-                score.error = f"{type(e).__name__}: {e}"
-                folder.mkdir(parents=True, exist_ok=True)
-                (folder / "error.txt").write_text(traceback.format_exc())
-                if (folder / "plant.csv").is_file():
-                    score.figures = score_record(folder, base)
+            score = run_and_score(base, name, out / "runs" / f"{base.name}--{name}", duration)
             if progress:
                 print(f"{score.scenario} / {score.controller}: {_outcome(score)}", flush=True)
             scores.append(score)

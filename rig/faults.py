@@ -455,10 +455,22 @@ def parse_fault(text: str) -> Any:
             if name in values:
                 raise FaultError(f"fault {text!r}: {name} is given twice")
         values.update(new)
+    return validate_fault(values, f"fault {text!r}")
+
+
+def validate_fault(table: Any, where: str) -> Any:
+    """A fault from its table form (a scenario's `[[fault]]`); a FaultError starting with `where`
+    names what is wrong."""
+    if not isinstance(table, Mapping):
+        raise FaultError(f"{where}: a fault is a table (kind = ..., ...), not {type(table).__name__}")
+    kind = table.get("kind")
+    if kind not in KINDS:
+        what = "no kind" if kind is None else f"unknown kind {kind!r}{_did_you_mean(str(kind), KINDS)}"
+        raise FaultError(f"{where}: {what}; kinds: {', '.join(KINDS)}")
     try:
-        return FAULT_ADAPTER.validate_python(values)
+        return FAULT_ADAPTER.validate_python(table)
     except ValidationError as e:
-        raise FaultError(f"fault {text!r}: " + "; ".join(_describe(err) for err in e.errors())) from None
+        raise FaultError(f"{where}: " + "; ".join(_describe(err) for err in e.errors())) from None
 
 
 def format_fault(fault: _Fault) -> str:
@@ -650,9 +662,15 @@ class FaultInjector:
         return [s.label for s in self.slots if s.within(t)]
 
     def summary(self) -> list[dict[str, Any]]:
-        """For summary.json: each fault, its window and how many frames it affected."""
+        """For summary.json: each fault, its window, how many frames it affected and its events
+        (time, source, name and details, as in events.jsonl), so the summary alone tells what
+        each fault did and when."""
+        events: dict[str, list[dict[str, Any]]] = {}
+        for t, source, name, details in self.events:
+            rest = {k: v for k, v in details.items() if k != "fault"}
+            events.setdefault(details["fault"], []).append({"time": t, "source": source, "name": name, **rest})
         return [{"fault": s.label, "kind": s.fault.kind, "t_start": s.start, "t_end": None if s.end == math.inf else s.end,
-                 "affected": s.affected} for s in self.slots]  # fmt: skip
+                 "affected": s.affected, "events": events.get(s.label, [])} for s in self.slots]  # fmt: skip
 
     def finish(self, t: float) -> None:
         """The run ends at t: the faults still active get their fault_end event."""

@@ -1,11 +1,12 @@
 """The run record: one folder per run that is readable however the run ended.
 
     scenario.toml   the resolved scenario (load it again to repeat the run)
-    bus.blf         every CAN frame with its timestamp (.asc / .mf4 by log_format)
+    bus.blf         every CAN frame with its timestamp (.asc / .mf4 by log_format), and a
+                    marker per fault event (`marker`)
     plant.csv       time, every FMU input, every output: one row per step
     events.jsonl    {"time", "source", "name", "details"} per line
     summary.json    written at the end (layout below)
-    report.png      written at the end (rig/report.py)
+    report.png      written at the end (rig/report.py), unless report=False
 
 plant.csv follows the FMI cross-check CSV conventions (comma separated, a
 header of variable names, Booleans as 0/1, floats at repr precision) and is
@@ -75,6 +76,7 @@ class RunRecord:
         columns: Sequence[str],
         log_format: str | None = None,
         metrics: Metrics | None = None,
+        report: bool = True,
     ) -> None:
         log_format = log_format or scenario.bus.log_format
         if log_format not in LOG_FORMATS:
@@ -85,6 +87,7 @@ class RunRecord:
             raise FileExistsError(f"{self.folder} is not empty: a run record needs a folder of its own")
         self.scenario = scenario
         self.metrics = metrics
+        self.report = report  # report.png at the end (a batch of runs, e.g. the fault matrix, may skip it)
         self.columns = list(columns)
         self._buffer = np.empty((ROWS_PER_WRITE, 1 + len(self.columns)))
         self._rows_buffered = 0
@@ -155,6 +158,13 @@ class RunRecord:
         self._bus_log.on_message_received(msg)
         self.frames += 1
 
+    def marker(self, t: float, text: str) -> None:
+        """A marker in the bus log at t (BLF: a global marker, ASC: a comment line; MF4 has none),
+        so that a trace viewer shows the faults among the frames. ASCII only (python-can's BLF
+        writer encodes it so)."""
+        if hasattr(self._bus_log, "log_event"):
+            self._bus_log.log_event(text.encode("ascii", "replace").decode(), t)
+
     def event(self, t: float, source: str, name: str, **details: Any) -> None:
         line = {"time": t, "source": source, "name": name, "details": details}
         self._events.write(json.dumps(line, default=_jsonable) + "\n")
@@ -192,6 +202,8 @@ class RunRecord:
         if problem:
             self._summary["close_error"] = problem
         self._write_summary()
+        if not self.report:
+            return self._summary
         try:
             write_report(self.folder, self.scenario, self.metrics)
         except Exception as e:  # the record must survive a broken plot: say why it is missing

@@ -69,12 +69,14 @@ def run_scenario(
     telemetry: TelemetryConfig | None = None,
     rig_id: str | None = None,
     on_start: Any = None,
+    report: bool = True,
 ) -> RunResult:
     """Run `scenario`; `controller` "external" serves whatever node is on the bus.
 
     Telemetry (when the scenario's rig.telemetry is on) goes where `telemetry` says,
     by default an in-process Zenoh peer on loopback. `on_start(result)` is called
-    once the telemetry endpoints are known, before the first step (the CLI prints them)."""
+    once the telemetry endpoints are known, before the first step (the CLI prints them).
+    `report=False` leaves out report.png (most of a short run's wall time goes into the plot)."""
     name = controller or scenario.controller.name
     folder = Path(out) if out else run_folder(scenario.name)
     lockstep = scenario.rig.mode == "lockstep"
@@ -95,7 +97,7 @@ def run_scenario(
             on_start(RunResult(folder, {}, endpoints))
         rig = Rig(scenario, rig_bus, metrics, node=node, telemetry=tel, progress=progress)
         stack.callback(rig.close)
-        record = RunRecord(folder, scenario, rig.columns, metrics=metrics)
+        record = RunRecord(folder, scenario, rig.columns, metrics=metrics, report=report)
         if node is not None:
             internals.record = record
         outcome: dict[str, Any] = {}
