@@ -225,6 +225,23 @@ class WipModel:
         }  # fmt: skip
 
 
+def _governor(value: FrictionGovernor | Mapping[str, float] | None) -> FrictionGovernor | None:
+    """The governor from a scenario's table; a wrong field is an error that names it."""
+    if value is None or isinstance(value, FrictionGovernor):
+        return value
+    if not isinstance(value, Mapping):
+        raise TypeError(f"friction_governor: a table {{mu = ..., margin = ...}}, not {value!r}")
+    fields = {"mu", "margin"}
+    if unknown := sorted(set(value) - fields):
+        raise TypeError(f"friction_governor: unknown field(s) {unknown}; fields: mu, margin")
+    if "mu" not in value:
+        raise TypeError("friction_governor: mu (the ground's friction coefficient the governor assumes) is required")
+    for key, v in value.items():
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not v > 0:
+            raise TypeError(f"friction_governor: {key} must be a positive number, got {v!r}")
+    return FrictionGovernor(**{k: float(v) for k, v in value.items()})
+
+
 class LiZhang:
     """Li & Zhang's motion/force law: state estimate in, wheel torques out, no I/O.
 
@@ -255,10 +272,12 @@ class LiZhang:
         delta: Callable[[float], float] = inverse_square,
         sigma: Callable[[float], float] = inverse_square,
         boundary_layer: float = 0.0,
-        friction_governor: FrictionGovernor | None = None,
+        friction_governor: FrictionGovernor | Mapping[str, float] | None = None,
     ) -> None:
         """Kp, Lambda1 are [tilt, yaw] (zeta's order); gamma, c0 the six adaptive gains and
-        initial values; b the robust terms' b_; Kf, lambda_d [N] the force loop (54)."""
+        initial values; b the robust terms' b_; Kf, lambda_d [N] the force loop (54);
+        friction_governor a FrictionGovernor or its fields as a table (a scenario's params:
+        `friction_governor = {mu = 0.1, margin = 0.8}`)."""
         self.model = WipModel(params)
         self.period = period
         self.Kp, self.Lambda1 = np.diag(np.asarray(Kp, dtype=float)), np.asarray(Lambda1, dtype=float)
@@ -267,7 +286,7 @@ class LiZhang:
         self.b, self.Kf, self.lambda_d = b, Kf, lambda_d
         self.delta, self.sigma = delta, sigma
         self.boundary_layer = boundary_layer
-        self.governor = friction_governor
+        self.governor = _governor(friction_governor)
         self.c = np.array(c0, dtype=float)
         self.t = 0.0
         self._omega_d_prev: float | None = None

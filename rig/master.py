@@ -388,6 +388,7 @@ class Rig:
             te, source, name, details = self.faults.events[self.counters["fault_events"]]
             self.counters["fault_events"] += 1
             self._event(te, source, name, **details)
+            self.record.marker(te, fault_marker(source, name, details))
 
     def _event(self, t: float, source: str, name: str, **details: Any) -> None:
         self.record.event(t, source, name, **details)
@@ -434,6 +435,11 @@ class Rig:
         if not self.lockstep:
             summary["realtime"] = self.lateness.summary(self.dt)
         return summary
+
+
+def fault_marker(source: str, name: str, details: dict[str, Any]) -> str:
+    """A fault event as the bus log's marker text: `source name key=value ...` (the fault first)."""
+    return " ".join([source, name, *(f"{k}={v}" for k, v in details.items())])
 
 
 def _tilt_step_torque(s: Scenario) -> tuple[float, float] | None:
