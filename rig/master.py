@@ -291,10 +291,10 @@ class Rig:
                 return torques
             t_rx = t + self._latency if self.lockstep else self.plant.time
             msg.timestamp = t_rx
-            self._log_frame(msg)
             if msg.arbitration_id in self._torque_ids and not msg.is_remote_frame:
-                torques.add(msg.arbitration_id)
-            for m in self.faults.rx(msg, t_rx):
+                torques.add(msg.arbitration_id)  # the controller answered, whatever the bus does with it
+            for m in self.faults.rx(msg, t_rx):  # the log holds what the bus carried: after the faults
+                self._log_frame(m)
                 heapq.heappush(self._pending, (m.timestamp, next(self._arrivals), m))
             if block and torques == self._torque_ids:
                 return torques
