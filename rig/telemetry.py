@@ -241,8 +241,10 @@ def zenoh_config(cfg: TelemetryConfig) -> zenoh.Config:
     if _get(config, _WAIT_BEFORE_DROP_KEY) == _ZENOH_DEFAULT_WAIT_BEFORE_DROP:
         config.insert_json5(_WAIT_BEFORE_DROP_KEY, "0")
     if _get(config, _EVENT_QUEUE_KEY) == _get(defaults, _EVENT_QUEUE_KEY):
-        # Events come in bursts (a run's start arms two drives: a dozen at t = 0), each express,
-        # so each takes a batch: Zenoh's 2 batches per priority would drop most of a burst.
+        # Events come in bursts (a run's start arms two drives: a dozen at t = 0; faults starting
+        # together, several each): Zenoh's 2 batches per priority would drop most of a burst. They
+        # are batched, not express: an express sample takes a batch of its own, so a burst of more
+        # than 16 (27 faults at once: 60) lost some even with 16 batches.
         config.insert_json5(_EVENT_QUEUE_KEY, str(EVENT_QUEUE_BATCHES))
     return config
 
@@ -429,7 +431,7 @@ class Telemetry:
     def _declare(self) -> None:
         drop = zenoh.CongestionControl.DROP
         p = zenoh.Priority
-        wanted: dict[str, tuple[zenoh.Priority, bool]] = {"events": (p.INTERACTIVE_HIGH, True)}
+        wanted: dict[str, tuple[zenoh.Priority, bool]] = {"events": (p.INTERACTIVE_HIGH, False)}
         if self.role == "rig":
             wanted.update(plant=(p.DATA, False), inputs=(p.DATA, False), bus=(p.DATA_LOW, False),
                           timing=(p.DATA_LOW, False))  # fmt: skip
