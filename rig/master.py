@@ -291,10 +291,10 @@ class Rig:
                 return torques
             t_rx = t + self._latency if self.lockstep else self.plant.time
             msg.timestamp = t_rx
-            self._log_frame(msg)
             if msg.arbitration_id in self._torque_ids and not msg.is_remote_frame:
-                torques.add(msg.arbitration_id)
-            for m in self.faults.rx(msg, t_rx):
+                torques.add(msg.arbitration_id)  # the controller answered, whatever the bus does with it
+            for m in self.faults.rx(msg, t_rx):  # the log holds what the bus carried: after the faults
+                self._log_frame(m)
                 heapq.heappush(self._pending, (m.timestamp, next(self._arrivals), m))
             if block and torques == self._torque_ids:
                 return torques
@@ -388,6 +388,7 @@ class Rig:
             te, source, name, details = self.faults.events[self.counters["fault_events"]]
             self.counters["fault_events"] += 1
             self._event(te, source, name, **details)
+            self.record.marker(te, fault_marker(source, name, details))
 
     def _event(self, t: float, source: str, name: str, **details: Any) -> None:
         self.record.event(t, source, name, **details)
@@ -434,6 +435,11 @@ class Rig:
         if not self.lockstep:
             summary["realtime"] = self.lateness.summary(self.dt)
         return summary
+
+
+def fault_marker(source: str, name: str, details: dict[str, Any]) -> str:
+    """A fault event as the bus log's marker text: `source name key=value ...` (the fault first)."""
+    return " ".join([source, name, *(f"{k}={v}" for k, v in details.items())])
 
 
 def _tilt_step_torque(s: Scenario) -> tuple[float, float] | None:
