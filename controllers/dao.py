@@ -141,6 +141,13 @@ class Model:
         K = np.array([[0.0], [0.0], [0.0], [-1.0]])
         return F, G, K
 
+    def lean_per_acceleration(self) -> float:
+        """Steady tilt [rad] per m/s^2 of axle acceleration, -G[1] / F[1, 0] of (36): (m l + k R m11) / (m g l).
+        It sets how much lean the position loop costs: 1/g on the paper's model, but with the motors'
+        reaction on the pendulum the wheels' inertia (k R m11) adds to it, inversely with the pendulum mass."""
+        F, G, _ = self.linear_xi()
+        return float(-G[1, 0] / F[1, 0])
+
 
 # Table V of the paper: its design choices (the gains u1 and u3 it lists are results, synthesised here).
 GAMMA = 1.5

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from controllers.dao import Dao, Model, hinf_riccati, riccati_residual
+from controllers.linear_model import linearise
 from controllers.lqr import Reference
 from rig.plant import Plant
 
@@ -113,6 +114,45 @@ def test_the_switch_hands_the_virtual_input_over_without_a_jump():
         assert i["phase"] == 2.0
         assert i["u"] == pytest.approx(i["u_lyap"] if backstepping else i["u_bar"])
     assert abs(i["u_bar"] - i["u_lyap"]) > 1.0, "the test state must be one where the two laws differ"
+
+
+def test_lean_per_acceleration_by_hand():
+    """Why the physical robot settles its tilt slower: (m l + k R m11) / (m g l) rad per m/s^2.
+    k = 0: 1/g = 0.102; k = 1: (1.8 + 0.25 * 56.5) / 17.64 = 0.9028, and a 20 % lighter pendulum
+    needs (1.44 + 0.25 * 56.2) / 14.112 = 1.0977 (+22 %), where the paper's model needs the same 1/g."""
+    lean = {(k, m): Model.from_params({**DAO, "reaction_torque": k, "m_body": m}).lean_per_acceleration()
+            for k in (False, True) for m in (1.2, 1.5)}  # fmt: skip
+    assert lean[False, 1.5] == pytest.approx(1 / 9.8) and lean[False, 1.2] == pytest.approx(1 / 9.8)
+    assert lean[True, 1.5] == pytest.approx(0.902778, rel=1e-5) and lean[True, 1.2] == pytest.approx(1.097647, rel=1e-5)
+
+
+def mismatched_loop_poles(law: Dao, plant_params: dict) -> np.ndarray:
+    """Eigenvalues of the phase-2 loop linearised about upright on a plant the law's model does not
+    match: the plant's own (A, B) (linear_model), the law's (29) with its model, u3 and (37)."""
+    A, B = linearise(plant_params)
+    order = [2, 3, 0, 1]  # xi = [alpha, alpha', s, v]
+    A_xi, b_ts = A[np.ix_(order, order)], B[order].sum(axis=1, keepdims=True) / 2  # tau_L = tau_R = ts/2
+    mu, _, rho, _ = law.model.feedback_linearisation(0.0, 0.0, 0.0)
+    mdl = law.model
+    dnu = mdl.m * mdl.l / mdl.J_a * mdl.m * mdl.g * mdl.l  # d nu / d alpha at upright
+    loop = law.closed_loop_matrix()
+    loop[:4, :4] = A_xi + b_ts @ np.array([[dnu / rho, 0.0, 0.0, 0.0]])
+    loop[:4, 4:] = b_ts * mu / rho
+    return np.linalg.eigvals(loop)
+
+
+@pytest.mark.parametrize("reaction", [False, True], ids=["idealised", "physical"])
+def test_a_lighter_pendulum_slows_the_physical_loop(reaction):
+    """The mismatched loop's slowest pole: on the physical plant a pendulum 20 % lighter than the
+    model (point mass both) slows it from -1.51 to -0.66 rad/s (the lean per m/s^2 is 22 % off);
+    on the paper's model the lean is 1/g whatever the mass and the pole stays at -1.49."""
+    params = {**DAO, "reaction_torque": reaction}
+    law = Dao(params, PERIOD, k1=76.8, k2=19.2, c_diag=(0.1, 0.1, 3.0, 2.0))
+    matched = mismatched_loop_poles(law, params)
+    assert np.allclose(np.sort_complex(matched), np.sort_complex(np.linalg.eigvals(law.closed_loop_matrix())))
+    slowest = -np.max(mismatched_loop_poles(law, {**params, "m_body": 1.2}).real)
+    assert slowest == pytest.approx(0.66 if reaction else 1.49, abs=0.01)
+    assert -np.max(matched.real) == pytest.approx(1.51 if reaction else 1.52, abs=0.01)
 
 
 # -- the syntheses --------------------------------------------------------------------------------

@@ -191,6 +191,14 @@ def test_dao_paper_scenario(tmp_path: Path, case: str) -> None:
     assert_report(run, "dao")
 
 
+@pytest.mark.xfail(strict=True, reason="open (issue 4): no tuning in the paper's structure settles the physical tilt in 5 s (docs/papers.md)")
+def test_dao_physical_meets_the_issues_5_s(tmp_path: Path) -> None:
+    """The issue's figure on the physical plant, with FAST (the sweep's best at realistic torque,
+    5.50 s). Strict: once a law passes this, drop the mark and the relaxed bound of fast-physical."""
+    run = rig_run(tmp_path, "dao-2019-physical", "rig.duration=12.0", *DAO_FAST)
+    assert_dao_recovers(run, t_tilt=5.0)
+
+
 def test_dao_physical_within_the_rigs_20_Nm_drives(tmp_path: Path) -> None:
     """On the physical plant the motors push the 1.5 kg pendulum directly: the rig's own drives suffice."""
     run = rig_run(tmp_path, "dao-2019-physical", "rig.duration=12.0", "drives.current_limit=40.0",
