@@ -224,8 +224,7 @@ class Rig:
         y["tau_L"], y["tau_R"] = u[0], u[1]
         self.metrics.plant_step(t1, y, ref.v, ref.theta)
         self._watch_plant(t1)
-        if self._telemetry_on:
-            self.telemetry.plant(t1, y)
+        if self._telemetry_on and self.telemetry.plant(t1, y):
             self.telemetry.inputs(t1, dict(zip(INPUTS, u)))
         if t1 >= self._next_second - 1e-9:
             self._next_second += 1.0

@@ -332,8 +332,8 @@ class NullTelemetry:
         self.errors: Counter[str] = Counter()
         self.last_error: str | None = None
 
-    def plant(self, t: float, values: Mapping[str, Any]) -> None:
-        pass
+    def plant(self, t: float, values: Mapping[str, Any]) -> bool:
+        return False
 
     def inputs(self, t: float, values: Mapping[str, Any]) -> None:
         pass
@@ -493,10 +493,13 @@ class Telemetry:
         self._slot[key] = slot
         return True
 
-    def plant(self, t: float, values: Mapping[str, Any]) -> None:
-        """The truth state at simulated time t; call it every step, it publishes at plant_rate_hz."""
-        if self._due("plant", t):
-            self._send("plant", t, {"values": values if type(values) is dict else dict(values)})
+    def plant(self, t: float, values: Mapping[str, Any]) -> bool:
+        """The truth state at simulated time t; call it every step, it publishes at plant_rate_hz.
+        Whether it published: the inputs of the same step are due then too (same decimation)."""
+        if not self._due("plant", t):
+            return False
+        self._send("plant", t, {"values": values if type(values) is dict else dict(values)})
+        return True
 
     def inputs(self, t: float, values: Mapping[str, Any]) -> None:
         """The FMU inputs applied at t (torques, disturbances); decimated like plant."""
