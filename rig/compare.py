@@ -163,7 +163,7 @@ def compare(
         for name in controllers:
             score = run_and_score(base, name, out / "runs" / f"{base.name}--{name}", duration)
             if progress:
-                print(f"{score.scenario} / {score.controller}: {_outcome(score)}", flush=True)
+                print(f"{score.scenario} / {score.controller}: {outcome(score)}", flush=True)
             scores.append(score)
     out.mkdir(parents=True, exist_ok=True)
     (out / "compare.md").write_text(markdown_table(scores))
@@ -171,12 +171,13 @@ def compare(
     return scores
 
 
-def _outcome(score: Score) -> str:
+def outcome(score: Score, up: str = "stayed up") -> str:
+    """`up`, fell at T s, or the status and error of a run that did not complete."""
     if score.fell:
         return f"fell at {score.fall_time:.2f} s"
     if score.status != "completed":
         return f"{score.status}: {score.error}"
-    return "stayed up"
+    return up
 
 
 def _cell(value: float | None, fmt: str) -> str:
@@ -198,7 +199,7 @@ def markdown_table(scores: Sequence[Score]) -> str:
         "|" + "|".join("---" for _ in header) + "|",
     ]
     for s in scores:
-        cells = [s.scenario, s.controller, _outcome(s).replace("|", "/")]
+        cells = [s.scenario, s.controller, outcome(s).replace("|", "/")]
         cells += [_cell(s.figures.get(key), fmt) for key, _, fmt in FIGURES]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from .compare import CONTROLLERS, FIGURES, Score, run_and_score
+from .compare import CONTROLLERS, FIGURES, Score, outcome, run_and_score
 from .faults import FaultError, format_fault, parse_fault, validate_fault
 from .resources import PACKAGE
 from .scenario import Scenario, load_scenario
@@ -82,17 +82,8 @@ def worst_degradation(figures: Mapping[str, float], baseline: Mapping[str, float
     return worst
 
 
-def outcome(score: Score) -> str:
-    """survived, fell at T s, or the status and error of a run that did not complete."""
-    if score.fell:
-        return f"fell at {score.fall_time:.2f} s"
-    if score.status != "completed":
-        return f"{score.status}: {score.error}"
-    return "survived"
-
-
 def cell(score: Score, baseline: Score | None) -> str:
-    text = outcome(score)
+    text = outcome(score, up="survived")
     if baseline is not None and score.figures and baseline.figures:
         worst = worst_degradation(score.figures, baseline.figures)
         text += f"; {worst}" if worst else "; no figure worse"
