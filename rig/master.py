@@ -148,7 +148,8 @@ class Rig:
         self._bus_failing_since: float | None = None
         self.controller_lost = False
         self.lateness = Lateness()
-        self.columns = [*INPUTS, *self.plant.real_outputs, *self.plant.bool_outputs]
+        self._output_names = (*self.plant.real_outputs, *self.plant.bool_outputs)
+        self.columns = [*INPUTS, *self._output_names]
         self._y = self._read_outputs()
         self._u = [0.0] * len(INPUTS)
         self._fallen_seen = False
@@ -355,9 +356,7 @@ class Rig:
 
     def _read_outputs(self) -> dict[str, float]:
         self._reals, self._bools = self.plant.real_values(), self.plant.bool_values()
-        y = dict(zip(self.plant.real_outputs, self._reals))
-        y.update(zip(self.plant.bool_outputs, self._bools))
-        return y
+        return dict(zip(self._output_names, (*self._reals, *self._bools)))
 
     def _row(self) -> list[float]:
         return [*self._u, *self._reals, *self._bools]

@@ -89,8 +89,7 @@ class RunRecord:
         self.metrics = metrics
         self.report = report  # report.png at the end (a batch of runs, e.g. the fault matrix, may skip it)
         self.columns = list(columns)
-        self._buffer = np.empty((ROWS_PER_WRITE, 1 + len(self.columns)))
-        self._rows_buffered = 0
+        self._rows: list[list[float]] = []  # buffered rows, time first: one array per write
         self.rows = self.frames = self.events = 0
         self.sim_time: float | None = None
         self._flushed_at = 0.0
@@ -123,20 +122,17 @@ class RunRecord:
         quarter of the cost of Python's per-value repr, which at 1 kHz is a large part of a step."""
         if len(values) != len(self.columns):
             raise ValueError(f"plant_row: {len(values)} values for {len(self.columns)} columns")
-        row = self._rows_buffered
-        self._buffer[row, 0] = t
-        self._buffer[row, 1:] = values
-        self._rows_buffered = row + 1
+        self._rows.append([t, *values])
         self.rows += 1
         self.sim_time = t
-        if self._rows_buffered == len(self._buffer) or t - self._flushed_at >= FLUSH_PERIOD:
+        if len(self._rows) == ROWS_PER_WRITE or t - self._flushed_at >= FLUSH_PERIOD:
             self._write_rows()
             self._flushed_at = t
 
     def _write_rows(self) -> None:
-        n, self._rows_buffered = self._rows_buffered, 0
-        if n:
-            block = self._buffer[:n]
+        if self._rows:
+            block = np.array(self._rows, dtype=float)
+            self._rows = []
             table = pa.Table.from_arrays([pa.array(block[:, i]) for i in range(block.shape[1])],
                                          names=["time", *self.columns])  # fmt: skip
             pacsv.write_csv(table, self._csv, write_options=_ROWS_ONLY)
