@@ -62,9 +62,10 @@ class LQR:
     def control(self, x: np.ndarray, ref: Reference = Reference()) -> tuple[float, float]:
         """Torques (tau_L, tau_R) for the state x = [s, v, alpha, alpha_dot, theta, omega]."""
         e = np.asarray(x, dtype=float) - (ref.s, ref.v, 0.0, 0.0, ref.theta, ref.omega)
-        u = np.clip(-self.K @ e, -self.torque_limit, self.torque_limit)
+        lim = self.torque_limit
+        u = [min(max(float(x), -lim), lim) for x in -self.K @ e]  # np.clip costs more on two values
         self._last = (ref, e, u)
-        return float(u[0]), float(u[1])
+        return u[0], u[1]
 
     def internals(self) -> dict[str, float]:
         """References and tracking errors of the last control step (telemetry, reports)."""
