@@ -51,8 +51,10 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
+from scipy.interpolate import PPoly
 from scipy.linalg import solve_continuous_are
 
 from .linear_model import DEFAULTS
@@ -149,6 +151,119 @@ class Model:
         return float(-G[1, 0] / F[1, 0])
 
 
+def hermite(start: np.ndarray, end: np.ndarray, T: float) -> np.ndarray:
+    """Coefficients (in t, highest power first, as PPoly holds them) of the degree-(2n - 1) polynomial
+    on [0, T] whose value and first n - 1 derivatives are `start` at 0 and `end` at T."""
+    n = len(start)
+    M = np.zeros((2 * n, 2 * n))
+    for k in range(n):  # d^k/dt^k of t^j at t = 0 and at t = T
+        M[k, k] = math.factorial(k)
+        for j in range(k, 2 * n):
+            M[n + k, j] = math.perm(j, k) * T ** (j - k)
+    return np.linalg.solve(M, np.concatenate([start, end]))[::-1]
+
+
+def bang_bang(first: np.ndarray, levels: tuple[float, ...], holds: tuple[float, ...], ramp: float) -> PPoly:
+    """A C2 smoothed bang-bang: from (value, rate, rate of rate) `first` quintic ramps through each
+    of `levels` (held for `holds`) and to 0 at the end; a ramp is `ramp` long, 2 ramp through zero."""
+    ends = [np.array([lv, 0.0, 0.0]) for lv in (*levels, 0.0)]
+    pieces = [(ramp, hermite(first, ends[0], ramp))]
+    for i, hold in enumerate(holds):
+        pieces.append((hold, np.r_[np.zeros(5), levels[i]]))
+        d = ramp if ends[i + 1][0] == 0.0 else 2 * ramp
+        pieces.append((d, hermite(ends[i], ends[i + 1], d)))
+    pieces = [(d, c) for d, c in pieces if d > 1e-12]
+    return PPoly(np.column_stack([c for _, c in pieces]), np.r_[0.0, np.cumsum([d for d, _ in pieces])])
+
+
+def rest_state(acc: PPoly, y0: float, y1: float) -> tuple[float, float]:
+    """(y, y') at the end of acc, from y(0) = y0, y'(0) = y1."""
+    T = float(acc.x[-1])
+    return y0 + y1 * T + float(acc.antiderivative(2)(T)), y1 + float(acc.antiderivative(1)(T))
+
+
+def _two_lobes(first: np.ndarray, peak: float, ramp: float, y0: float, y1: float) -> tuple[PPoly, float] | None:
+    """Levels (peak, -peak): the plateaus add peak (t_a - t_b) to the end velocity, so t_b follows
+    from t_a, and the end position is then a quadratic in t_a; None if no t_a, t_b >= 0 rests at 0."""
+    v_ramps = rest_state(bang_bang(first, (peak, -peak), (0.0, 0.0), ramp), y0, y1)[1]
+    t0 = max(0.0, -v_ramps / peak)
+    if t0 + v_ramps / peak < -1e-12:
+        return None
+
+    def plan(t_a: float) -> PPoly:
+        return bang_bang(first, (peak, -peak), (t_a, max(0.0, t_a + v_ramps / peak)), ramp)
+
+    quad = np.polyfit([t0, t0 + 1.0, t0 + 2.0], [rest_state(plan(t), y0, y1)[0] for t in (t0, t0 + 1.0, t0 + 2.0)], 2)
+    roots = sorted(r.real for r in np.roots(quad) if abs(r.imag) < 1e-9 and r.real >= t0 - 1e-9)
+    return (plan(max(roots[0], t0)), peak) if roots else None
+
+
+@dataclass(frozen=True)
+class LeanPlan:
+    """This project's extension to Dao et al. (docs/papers.md, "The lean-bounded reference"): a planned
+    x_d(t) with the lean it needs fed forward, so that (36)-(37) only take out the tracking error.
+
+    Planned in the flat output y = x_e + alpha / b of the linearised (36) (a = F[1, 0], b = -G[1, 0]):
+    y'' = alpha / lean, so alpha_d = lean y_d'', x_d = y_d - alpha_d / b and x_d'' = y_d'' - y_d'''' / a
+    make [alpha_d, alpha_d', x_d, x_d'] an exact trajectory of (36) with input x_d''. y_d'' is
+    `bang_bang` with |peak| <= max_lean / lean and the plateaus that bring y_d to rest at 0; C2, so
+    x_d'' and with it the torque stay continuous. The x_d'' fed forward is the model's (30) solved for
+    u along alpha_d (y_d'' - y_d'''' / a to first order): at 0.6 rad the linear one is 4 % off.
+    Time counts from the plan's start; after T the plan is 0."""
+
+    acc: PPoly  # y_d'' on [0, T]
+    y0: float  # y_d(0)
+    y1: float  # y_d'(0)
+    lean: float  # rad per m/s^2, b / a: Model.lean_per_acceleration
+    a: float  # F[1, 0] of (36) [1/s^2]
+    peak: float  # the plateaus' y_d'' [m/s^2], signed
+    model: Model
+
+    @property
+    def T(self) -> float:
+        return float(self.acc.x[-1])
+
+    @classmethod
+    def from_state(cls, xi: np.ndarray, u: float, model: Model, max_lean: float, ramp: float) -> LeanPlan | None:
+        """Plan from xi = [alpha, alpha', x_e, x_e'] (x_e off the scenario's reference) and the applied
+        u, so that the plan starts on the state: no tracking error, x_d''(0) = u. The largest |peak|
+        (down from the bound in steps of 20 %) for which both plateaus exist, the faster direction
+        of the two; None if even 1 % of the bound overshoots (the goal too close to need a plan)."""
+        F, G, _ = model.linear_xi()
+        a, b = float(F[1, 0]), float(-G[1, 0])
+        lean = b / a
+        alpha, alpha_dot, x_e, x_dot_e = (float(e) for e in xi)
+        y0, y1 = x_e + alpha / b, x_dot_e + alpha_dot / b
+        phi, beta = model.tilt_dynamics(alpha, alpha_dot, 0.0)
+        first = np.array([alpha, alpha_dot, phi - beta * u]) / lean  # y'', y''', y'''' from alpha and its rates
+        for top in max_lean / lean * 0.8 ** np.arange(21):
+            plans = [p for p in (_two_lobes(first, top, ramp, y0, y1), _two_lobes(first, -top, ramp, y0, y1)) if p]
+            if plans:
+                acc, peak = min(plans, key=lambda p: p[0].x[-1])
+                return cls(acc=acc, y0=y0, y1=y1, lean=lean, a=a, peak=float(peak), model=model)
+        return None
+
+    def derivatives(self, t: float) -> np.ndarray:
+        """y_d and its first four time derivatives at t."""
+        if t >= self.T:
+            return np.zeros(5)
+        t, pos = max(t, 0.0), self._position
+        return np.array([self.y0 + self.y1 * t + pos(t), self.y1 + pos(t, 1), *(self.acc(t, k) for k in range(3))])
+
+    @cached_property
+    def _position(self) -> PPoly:
+        return self.acc.antiderivative(2)
+
+    def at(self, t: float) -> tuple[np.ndarray, float]:
+        """(xi_d, u_d) at t: [alpha_d, alpha_d', x_d, x_d'] (x_d off the reference) and x_d''."""
+        y, y1, y2, y3, y4 = self.derivatives(t)
+        b = self.lean * self.a
+        alpha_d, alpha_dot_d = self.lean * y2, self.lean * y3
+        xi_d = np.array([alpha_d, alpha_dot_d, y - alpha_d / b, y1 - alpha_dot_d / b])
+        phi, beta = self.model.tilt_dynamics(alpha_d, alpha_dot_d, 0.0)
+        return xi_d, float((phi - self.lean * y4) / beta)
+
+
 # Table V of the paper: its design choices (the gains u1 and u3 it lists are results, synthesised here).
 GAMMA = 1.5
 H_DIAG = (100.0, 1.0)
@@ -157,6 +272,8 @@ C_DIAG = (0.1, 0.1, 1.2, 0.1)  # on xi = [alpha, alpha', x_e, x_e']
 GAMMA_X = 100.0
 KAPPA = 100.0
 SWITCH_TILT, SWITCH_RATE = 0.3, 1.0  # rad, rad/s
+# this project's LeanPlan (not the paper's): the planned lean's bound and the ramps' length
+PLAN_LEAN, PLAN_RAMP = 0.6, 0.5  # rad, s
 
 
 class Dao:
@@ -181,14 +298,20 @@ class Dao:
         margin: float = 1e-3,
         backstepping: bool = True,
         torque_limit: float = float("inf"),
+        plan: bool = False,
+        plan_lean: float = PLAN_LEAN,
+        plan_ramp: float = PLAN_RAMP,
     ) -> None:
-        """`backstepping=False` is the naive variant the paper improves on: u jumps from (35) to u_bar."""
+        """`backstepping=False` is the naive variant the paper improves on: u jumps from (35) to u_bar.
+        `plan=True` adds this project's LeanPlan at the switch: phase 2 tracks a reference planned to
+        lean at most `plan_lean` rad, with its lean and x_d'' fed forward (docs/papers.md)."""
         self.model = mdl = Model.from_params(params)
         self.period = period
         self.k1, self.k2, self.kappa = k1, k2, kappa
         self.switch_tilt, self.switch_rate = switch_tilt, switch_rate
         self.backstepping = backstepping
         self.torque_limit = torque_limit
+        self.plan, self.plan_lean, self.plan_ramp = plan, plan_lean, plan_ramp
 
         # heading, (17)-(19)
         self.A = np.array([[0.0, 1.0], [0.0, 0.0]])
@@ -213,6 +336,7 @@ class Dao:
         self.u3 = 0.0
         self.steps = 0
         self.switch_time = math.nan
+        self.lean_plan: LeanPlan | None = None
         self._internals: dict[str, float] = {}
 
     def closed_loop_matrix(self) -> np.ndarray:
@@ -243,21 +367,29 @@ class Dao:
         mdl, h = self.model, self.period
         xi = np.array([alpha, alpha_dot, s - ref.s, v - ref.v])
         u_lyap = self.lyapunov_tilt(alpha, alpha_dot, omega)
-        u_bar = -float(self.K_xi @ xi)
-        z = 0.0
         if self.phase == 1 and abs(alpha) <= self.switch_tilt and abs(alpha_dot) <= self.switch_rate:
             self.phase, self.u3, self.switch_time = 2, u_lyap, self.steps * h
+            if self.plan:  # from the state and the u applied now: no tracking error, no jump in u
+                self.lean_plan = LeanPlan.from_state(xi, u_lyap, mdl, self.plan_lean, self.plan_ramp)
+        # the planned reference (zero without a plan): (36)-(37) act on the error e = xi - xi_d
+        t_plan = self.steps * h - self.switch_time
+        xi_d, u_d = self.lean_plan.at(t_plan) if self.lean_plan else (np.zeros(4), 0.0)
+        e = xi - xi_d
+        u_bar = u_d - float(self.K_xi @ e)
+        z = 0.0
         if self.phase == 1:
             u = u_lyap
         elif self.backstepping:
             u = self.u3
-            # (37), advanced exactly over the period with xi held: u3' = -lam u3 + w
+            # (37) on the error, for u3 - u_d, advanced exactly over the period with e held:
+            # (u3 - u_d)' = -lam (u3 - u_d) + w; u_d's own change is fed forward
             Kx = self.K_xi
             lam = self.kappa + float(Kx @ self.G[:, 0])
-            w = self.kappa * u_bar - float(xi @ self.P2 @ self.G[:, 0]) - float(Kx @ self.F @ xi)
-            z = w - lam * u
+            w = self.kappa * (u_bar - u_d) - float(e @ self.P2 @ self.G[:, 0]) - float(Kx @ self.F @ e)
+            u_d_next = self.lean_plan.at(t_plan + h)[1] if self.lean_plan else 0.0
+            z = w - lam * (u - u_d) + (u_d_next - u_d) / h
             decay = math.exp(-lam * h)
-            self.u3 = u * decay + w * (-math.expm1(-lam * h) / lam if lam != 0 else h)
+            self.u3 = u_d_next + (u - u_d) * decay + w * (-math.expm1(-lam * h) / lam if lam != 0 else h)
         else:
             u = u_bar
         mu, nu, rho, _ = mdl.feedback_linearisation(alpha, alpha_dot, omega)
@@ -272,7 +404,8 @@ class Dao:
         self.steps += 1
         self._internals.update(
             phase=float(self.phase), switch_time=self.switch_time, u=u, u_lyap=u_lyap, u_bar=u_bar, u3=self.u3, z=z,
-            theta_e=theta_e, theta_dot_e=theta_dot_e, alpha=alpha, alpha_dot=alpha_dot, x_e=xi[2], x_dot_e=xi[3],
+            theta_e=theta_e, theta_dot_e=theta_dot_e, alpha=alpha, alpha_dot=alpha_dot, x_e=e[2], x_dot_e=e[3],
+            alpha_d=float(xi_d[0]), x_d=float(xi_d[2]), u_d=u_d, plan_T=self.lean_plan.T if self.lean_plan else math.nan,
             k_heading_theta=float(self.K_heading[0]), k_heading_theta_dot=float(self.K_heading[1]),
             tau_sum=ts, tau_diff=diff,
         )  # fmt: skip
