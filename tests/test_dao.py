@@ -13,7 +13,7 @@ import math
 import numpy as np
 import pytest
 
-from controllers.dao import Dao, Model, hinf_riccati, riccati_residual
+from controllers.dao import Dao, LeanPlan, Model, bang_bang, hermite, hinf_riccati, rest_state, riccati_residual
 from controllers.linear_model import linearise
 from controllers.lqr import Reference
 from rig.plant import Plant
@@ -273,3 +273,85 @@ def test_what_a_20_Nm_drive_can_recover(plant_fmu2, reaction, alpha_0, recovers)
         settles(run, t_tilt=14.0, t_heading=14.0, t_pos=14.0)
     else:
         assert run["fallen"]
+
+
+# -- this project's LeanPlan (not the paper's) ----------------------------------------------------
+
+PHYSICAL = Model.from_params({**DAO, "reaction_torque": True})
+
+
+def test_hermite_by_hand():
+    """1 - 10 t^3 + 15 t^4 - 6 t^5 (from 1 to 0, rates 0) and 3 (t/2)^2 - 2 (t/2)^3 (0 to 1 over 2 s)."""
+    assert hermite(np.array([1.0, 0.0, 0.0]), np.zeros(3), 1.0) == pytest.approx([-6.0, 15.0, -10.0, 0.0, 0.0, 1.0])
+    assert hermite(np.array([0.0, 0.0]), np.array([1.0, 0.0]), 2.0) == pytest.approx([-0.25, 0.75, 0.0, 0.0], abs=1e-12)
+
+
+def test_bang_bang_rests_and_is_c2():
+    """From rest with levels (p, -p) held h each and ramps d (T = 4 d + 2 h): the profile is odd about
+    T/2, so the velocity ends at 0 and the distance is 2 int_0^{T/2} (T/2 - t) y'' dt. With the
+    smoothstep S = 10 x^3 - 15 x^4 + 6 x^5 (int S = 1/2, int x S = 5/14; over [0, 1/2] int (1/2 - x) S
+    = 1/112) that is p (15 d^2 / 7 + 3 d h + h^2): 85/56 m for p = 0.5, d = 0.5, h = 1, in 4 s."""
+    acc = bang_bang(np.zeros(3), (0.5, -0.5), (1.0, 1.0), 0.5)
+    assert acc.x[-1] == pytest.approx(4.0)
+    assert rest_state(acc, 0.0, 0.0) == pytest.approx((85 / 56, 0.0), abs=1e-12)
+    assert rest_state(bang_bang(np.zeros(3), (0.5, -0.5), (1.5, 1.0), 0.5), 0.0, 0.0)[1] == pytest.approx(0.25)  # p (t_a - t_b)
+    for t in acc.x[1:-1]:  # value, rate and rate of rate agree on both sides of every joint
+        assert [float(acc(t - 1e-9, k)) for k in range(3)] == pytest.approx([float(acc(t + 1e-9, k)) for k in range(3)], abs=1e-6)
+
+
+def test_lean_plan_from_rest_by_hand():
+    """85/56 m ahead at rest, lean bound 0.5 m/s^2 times the lean per acceleration (0.902778 rad):
+    the plateaus h solve 85/56 = 0.5 (15/28 + 1.5 h + h^2) (test_bang_bang_rests_and_is_c2), so
+    h = 1 and T = 4 s, leaning -0.451389 rad toward the goal."""
+    lean = PHYSICAL.lean_per_acceleration()
+    plan = LeanPlan.from_state(np.array([0.0, 0.0, 85 / 56, 0.0]), 0.0, PHYSICAL, 0.5 * lean, 0.5)
+    assert plan is not None and plan.T == pytest.approx(4.0, abs=1e-9) and plan.peak == pytest.approx(-0.5)
+    xi_d, _ = plan.at(1.0)  # on the first plateau
+    assert xi_d[0] == pytest.approx(-0.451389, rel=1e-5) and xi_d[1] == pytest.approx(0.0, abs=1e-12)
+    assert plan.at(0.0)[0] == pytest.approx([0.0, 0.0, 85 / 56, 0.0], abs=1e-12)
+    assert plan.at(4.0 - 1e-9)[0] == pytest.approx(np.zeros(4), abs=1e-6) and np.all(plan.at(5.0)[0] == 0.0)
+
+
+def test_lean_plan_from_the_switch_is_bounded_starts_on_the_state_and_follows_the_linear_model():
+    """From the state the physical robot switches in with FAST's (35) (0.37 s: 1.66 m ahead and still
+    going away): xi_d(0) = xi and x_d''(0) = u (no tracking error, no jump), |alpha_d| within the
+    bound, at rest at 0 after T, and alpha_d'' = F[1,0] alpha_d + G[1,0] x_d'' as (36) linearised."""
+    xi, u = np.array([0.163, -0.979, 1.659, 0.388]), -0.665
+    plan = LeanPlan.from_state(xi, u, PHYSICAL, 0.6, 0.5)
+    assert plan is not None and 3.0 < plan.T < 5.0
+    xi_0, u_0 = plan.at(0.0)
+    assert xi_0 == pytest.approx(xi, abs=1e-12) and u_0 == pytest.approx(u, abs=1e-9)
+    dt = 1e-3
+    t = np.arange(0.0, plan.T + 0.5, dt)
+    xi_d = np.array([plan.at(s)[0] for s in t])
+    assert np.max(np.abs(xi_d[:, 0])) <= 0.6 + 1e-9 and np.max(np.abs(xi_d[:, 0])) > 0.599
+    assert np.all(xi_d[t >= plan.T] == 0.0) and plan.at(plan.T - 1e-6)[0] == pytest.approx(np.zeros(4), abs=1e-6)
+    for tj in plan.acc.x[1:]:  # x_d'' continuous at every joint of the plan and at its end: no torque step
+        assert plan.at(tj - 1e-9)[1] == pytest.approx(plan.at(tj + 1e-9)[1], abs=1e-6)
+    F, G, _ = PHYSICAL.linear_xi()
+    acc = np.diff(xi_d[:, [0, 2]], 2, axis=0) / dt**2  # alpha_d'', x_d''
+    assert acc[:, 0] == pytest.approx(F[1, 0] * xi_d[1:-1, 0] + G[1, 0] * acc[:, 1], abs=2e-3)
+
+
+def test_lean_plan_feeds_the_nonlinear_lean_forward_by_hand():
+    """Paper's model (k = 0): on a plateau (alpha_d' = alpha_d'' = 0) (30) gives x'' = g tan(alpha_d):
+    9.8 tan(-0.3) = 9.8 * -0.309336 = -3.031495 m/s^2, where the linear lean per acceleration says -0.3 g = -2.94."""
+    plan = LeanPlan.from_state(np.array([0.0, 0.0, 10.0, 0.0]), 0.0, Model.from_params({**DAO, "reaction_torque": False}), 0.3, 0.5)
+    assert plan is not None
+    xi_d, u_d = plan.at(0.5 * (plan.acc.x[1] + plan.acc.x[2]))
+    assert xi_d[0] == pytest.approx(-0.3) and u_d == pytest.approx(-3.031495, rel=1e-6)
+
+
+def test_the_law_plans_at_the_switch_and_not_when_the_goal_is_too_close():
+    """plan=True: at the switch the plan starts on the state (x_e = x - x_d = 0, alpha_d = alpha) and
+    u is (35)'s; 1 mm from the goal no plan fits even 1 % of the bound, and the paper's law runs."""
+    x = np.array([1.659 - 1.5, 0.388, 0.163, -0.979, 0.0, 0.0])
+    law = Dao({**DAO, "reaction_torque": True}, PERIOD, plan=True)
+    law.control(x, REF)
+    i = law.internals()
+    assert i["phase"] == 2.0 and i["u"] == pytest.approx(i["u_lyap"]) and i["u_bar"] == pytest.approx(i["u_lyap"])
+    assert i["x_e"] == pytest.approx(0.0, abs=1e-12) and i["alpha_d"] == pytest.approx(0.163) and math.isfinite(i["plan_T"])
+    assert LeanPlan.from_state(np.array([0.0, 0.0, 0.001, 0.0]), 0.0, PHYSICAL, 0.6, 0.5) is None
+    near = Dao({**DAO, "reaction_torque": True}, PERIOD, plan=True)
+    near.control(np.array([-1.5 + 0.001, 0.0, 0.0, 0.0, 0.0, 0.0]), REF)
+    assert near.lean_plan is None and math.isnan(near.internals()["plan_T"])

@@ -33,9 +33,13 @@ LZ_C0 = np.array([1.0, 1.0, 10.0, 20.0, 10.0, 10.0])  # the paper's c(0), as in 
 # (35) poles and the weight C of the x-alpha design change. FAST: both (35) poles at -8 rad/s and
 # C = diag(0.1, 0.1, 3, 2), the fastest of a sweep (poles 3-11 rad/s, C_x 1.2-10, C_x' 0.1-3);
 # ROBUST: tests/test_dao.py's retune for the mismatch cases (C = diag(0.1, 0.1, 1.2, 1)).
+# PLANNED: for the physical scenario, which runs this project's LeanPlan: FAST's poles and a stiffer
+# C = diag(0.1, 0.1, 30, 10), affordable once the plan carries the lean and leaves the loop only
+# the tracking error (without a plan, C_x = 10 falls).
 DAO_POLES = ["controller.params.k1=76.8", "controller.params.k2=19.2"]
 DAO_FAST = [*DAO_POLES, "controller.params.c_diag=[0.1, 0.1, 3.0, 2.0]"]
 DAO_ROBUST = [*DAO_POLES, "controller.params.c_diag=[0.1, 0.1, 1.2, 1.0]"]
+DAO_PLANNED = [*DAO_POLES, "controller.params.c_diag=[0.1, 0.1, 30.0, 10.0]"]
 
 
 class Run:
@@ -165,16 +169,16 @@ def assert_dao_recovers(run: Run, t_tilt: float, t_heading: float = 5.0, t_posit
     assert run.after(run.position_error, t_position).max() < 0.05, f"position not within 0.05 m after {t_position} s"
 
 
-# Table V's tuning settles the tilt at 6.55 s (idealised) and 7.06 s (physical) on the rig: the
-# recovery from 0.8 rad throws the robot 9 m (idealised) or 0.9 m forward, and taking that back
-# costs lean. FAST settles at 3.80 s idealised, inside the issue's 5 s; physically at 5.50 s: there
-# every m/s^2 of acceleration needs about 0.9 rad of lean, so the 0.02 rad band allows 0.02 m/s^2
-# and the last of the 2 m back takes longer.
+# Table V's tuning settles the tilt at 6.55 s (idealised) on the rig: the recovery from 0.8 rad
+# throws the robot 9 m forward, and taking that back costs lean. FAST settles at 3.80 s idealised,
+# inside the issue's 5 s. Physically every m/s^2 of acceleration needs 0.9 rad of lean, and without
+# a plan the tilt settled at 7.06 s (Table V) and 5.50 s (FAST); the physical scenario's LeanPlan
+# takes that to 6.51 s and 4.81 s (PLANNED: 4.49 s, test_dao_physical_meets_the_issues_5_s).
 DAO_CASES = {
     "table-v-idealised": ("dao-2019", (), 7.0),
-    "table-v-physical": ("dao-2019-physical", (), 7.5),
+    "table-v-physical": ("dao-2019-physical", (), 7.0),
     "fast-idealised": ("dao-2019", DAO_FAST, 4.5),
-    "fast-physical": ("dao-2019-physical", DAO_FAST, 6.0),
+    "fast-physical": ("dao-2019-physical", DAO_FAST, 5.0),
 }
 
 
@@ -191,12 +195,16 @@ def test_dao_paper_scenario(tmp_path: Path, case: str) -> None:
     assert_report(run, "dao")
 
 
-@pytest.mark.xfail(strict=True, reason="open (issue 4): no tuning in the paper's structure settles the physical tilt in 5 s (docs/papers.md)")
 def test_dao_physical_meets_the_issues_5_s(tmp_path: Path) -> None:
-    """The issue's figure on the physical plant, with FAST (the sweep's best at realistic torque,
-    5.50 s). Strict: once a law passes this, drop the mark and the relaxed bound of fast-physical."""
-    run = rig_run(tmp_path, "dao-2019-physical", "rig.duration=12.0", *DAO_FAST)
+    """The issue's figures on the physical plant, with the scenario's LeanPlan and PLANNED (tilt
+    settled at 4.49 s, position at 4.35 s): the plan ran, from the switch, and held the lean it
+    promised (0.6 rad) to within the tracking error, after the 0.8 rad start."""
+    run = rig_run(tmp_path, "dao-2019-physical", "rig.duration=12.0", *DAO_PLANNED)
     assert_dao_recovers(run, t_tilt=5.0)
+    switch = float(run.law["switch_time"][np.isfinite(run.law["switch_time"])][0])
+    planned = np.isfinite(run.law["plan_T"])
+    assert planned.any() and run.law["time"][planned][0] >= switch
+    assert run.after(run.plant["alpha"], switch + 0.02).max() < 0.7, "leaned past the plan's bound (0.64 rad measured)"
 
 
 def test_dao_physical_within_the_rigs_20_Nm_drives(tmp_path: Path) -> None:
@@ -204,7 +212,7 @@ def test_dao_physical_within_the_rigs_20_Nm_drives(tmp_path: Path) -> None:
     run = rig_run(tmp_path, "dao-2019-physical", "rig.duration=12.0", "drives.current_limit=40.0",
                   "controller.params.torque_limit=20.0")  # fmt: skip
     assert max(np.abs(run.plant["tau_L"]).max(), np.abs(run.plant["tau_R"]).max()) <= 20.0 + 1e-6
-    assert_dao_recovers(run, t_tilt=8.0)
+    assert_dao_recovers(run, t_tilt=7.0)  # 6.55 s (7.09 s before the LeanPlan)
 
 
 def switch_torque_rate(run: Run) -> tuple[float, float]:
@@ -224,12 +232,24 @@ SWITCH_RATE_BOUND = {"dao-2019": 80_000.0, "dao-2019-physical": 11_000.0}
 
 @pytest.mark.parametrize("name", ["dao-2019", "dao-2019-physical"])
 def test_dao_backstepping_takes_the_jump_out_of_the_switch(tmp_path: Path, name: str) -> None:
-    """(36)-(37) against the naive switch from (35) straight to u_bar, on the torque the drives gave."""
-    naive_run = rig_run(tmp_path, name, "rig.duration=2.0", "controller.params.backstepping=false", folder="naive")
+    """(36)-(37) against the naive switch from (35) straight to u_bar, on the torque the drives
+    gave; the paper's law, so without the physical scenario's LeanPlan (see the next test)."""
+    paper_law = ("rig.duration=2.0", "controller.params.plan=false")
+    naive_run = rig_run(tmp_path, name, *paper_law, "controller.params.backstepping=false", folder="naive")
     naive, naive_elsewhere = switch_torque_rate(naive_run)
-    paper, _ = switch_torque_rate(rig_run(tmp_path, name, "rig.duration=2.0", folder="paper"))
+    paper, _ = switch_torque_rate(rig_run(tmp_path, name, *paper_law, folder="paper"))
     assert paper < SWITCH_RATE_BOUND[name] < naive, f"backstepping {paper:.0f} N m/s, naive {naive:.0f} N m/s"
     assert naive > naive_elsewhere, "the naive switch makes the run's largest torque step"
+
+
+@pytest.mark.parametrize("backstepping", [True, False])
+def test_dao_plan_starts_on_the_state_so_no_switch_jumps(tmp_path: Path, backstepping: bool) -> None:
+    """The LeanPlan starts with no tracking error and x_d'' equal to (35)'s u, so u_bar = u at the
+    switch: the torque rate there stays under the rest of the run's, even for the naive switch
+    (measured 1 510 and 1 520 N m/s against 3 800 elsewhere; 7 600 and 19 400 without the plan)."""
+    run = rig_run(tmp_path, "dao-2019-physical", "rig.duration=2.0", f"controller.params.backstepping={str(backstepping).lower()}")
+    at_switch, elsewhere = switch_torque_rate(run)
+    assert at_switch < 0.5 * elsewhere, f"{at_switch:.0f} N m/s at the switch, {elsewhere:.0f} elsewhere"
 
 
 def dao_mismatch(f_m: float, f_J: float) -> list[str]:
@@ -243,11 +263,20 @@ def dao_mismatch(f_m: float, f_J: float) -> list[str]:
             f"controller.params.model={{m_body = {m0}, I_body_pitch = {I_model}}}"]  # fmt: skip
 
 
+# per plant: the tuning and the tilt bound its worst case meets. Idealised, ROBUST (no plan): tilt
+# settled at 5.63-6.33 s, position at 6.65-7.69 s (FAST, faster when the model is right, falls at
+# f_m 0.8, f_J 1.2). Physical, the scenario's LeanPlan with PLANNED: tilt 5.56-7.01 s, position
+# 4.39-5.39 s (ROBUST without the plan: 5.73-7.88 s and 6.42-9.09 s). The plan's lean is the
+# model's, 22 % short for a 20 % lighter pendulum, so the tracking error grows with the lean.
+DAO_MISMATCH = {"dao-2019": (DAO_ROBUST, 7.0), "dao-2019-physical": (DAO_PLANNED, 7.5)}
+
+
 @pytest.mark.parametrize("name", ["dao-2019", "dao-2019-physical"])
 @pytest.mark.parametrize("f_m, f_J", [(0.8, 0.8), (1.2, 1.2), (0.8, 1.2), (1.2, 0.8)])
-def test_dao_robust_tuning_under_mismatch(tmp_path: Path, name: str, f_m: float, f_J: float) -> None:
-    """ROBUST on the rig: the worst of these eight settles its tilt at 7.9 s and its position at
-    9.1 s (FAST, faster when the model is right, falls at f_m 0.8, f_J 1.2 on the idealised plant)."""
-    run = rig_run(tmp_path, name, "rig.duration=12.0", *DAO_ROBUST, *dao_mismatch(f_m, f_J))
-    assert_dao_recovers(run, t_tilt=9.0, t_position=10.0)
+def test_dao_under_mismatch(tmp_path: Path, name: str, f_m: float, f_J: float) -> None:
+    """Body mass and pitch inertia 20 % off the law's model, each way: no fall, no near-fall,
+    heading in 5 s, position in 10 s as asked; the tilt in DAO_MISMATCH's time, not the issue's 5 s."""
+    tuning, t_tilt = DAO_MISMATCH[name]
+    run = rig_run(tmp_path, name, "rig.duration=12.0", *tuning, *dao_mismatch(f_m, f_J))
+    assert_dao_recovers(run, t_tilt=t_tilt, t_position=10.0)
     assert np.max(np.abs(run.plant["alpha"])) < 1.1, "no near-fall on the way"
