@@ -40,7 +40,12 @@ symbols (V2, u3 - u_bar, G, F xi + G u3) are exactly the integrator-backstepping
 et al. ([9]), with u_bar the H-infinity law whose storage function is V2 ("u from (35)" is read as
 u3's value at the switch: the only way (35) enters a law whose V2 is the H-infinity one). The
 coupling terms n, omega^2 are the plant's and are cancelled rather than left as disturbances;
-Reference carries no acceleration, so theta_ref'' = x_d'' = 0 here.
+Reference carries no acceleration, so theta_ref'' = 0 and, without a plan, x_d'' = 0.
+
+This project's extension, not the paper's (off unless `plan=True`): `LeanPlan`, a trajectory x_d(t)
+planned at the switch with its acceleration bounded through the lean it needs, with that lean and
+x_d'' fed forward, so that (36)-(37) act on the tracking error xi - xi_d (docs/papers.md, "The
+lean-bounded reference"). The paper allows it: x_e = x - x_d, (36)'s x_d'' input, Assumption 2.
 
 The switch is latched: once (a, a') enters the set, the linear design holds. Tilt is positive with
 the centre of mass ahead of the axle, x forward, heading counter-clockwise, as the plant's.

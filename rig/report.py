@@ -219,7 +219,7 @@ TRAJECTORY = Panel("trajectory", "y [m]", (Line("x"), Line("y")), xy=True)
 
 # Per law (its `name`): the panels after the six common ones. Li & Zhang: the paper's Figs. 2-8
 # (2 heading and 5 velocity and 6 torques are common panels); Dao: the switch from (35) to the
-# backstepping input, which the torque rate shows to be smooth.
+# backstepping input, which the torque rate shows to be smooth, and this project's LeanPlan if on.
 CONTROLLER_PANELS: dict[str, tuple[Panel, ...]] = {
     "li_zhang": (
         Panel("heading_error", "heading error [deg] (Fig. 3)", (_d("heading_error", "theta - theta_d", DEG), _c("e_theta", "law's e_theta", DEG, "--"))),
@@ -230,7 +230,8 @@ CONTROLLER_PANELS: dict[str, tuple[Panel, ...]] = {
         TRAJECTORY,
     ),
     "dao": (
-        Panel("position_error", "position error [m]", (_d("position_error", "s - s_ref"), _c("x_e", "law's x_e", 1.0, "--"))),
+        Panel("position_error", "position error [m]", (_d("position_error", "s - s_ref"), _c("x_e", "law's x_e = x - x_d", 1.0, "--"), _c("x_d", "LeanPlan's x_d - s_ref", 1.0, ":"))),
+        Panel("planned_lean", "tilt [deg]", (Line("alpha", label="alpha", scale=DEG), _c("alpha_d", "LeanPlan's alpha_d (0: no plan)", DEG, "--"))),
         Panel("torque_rate", "torque rate [N m/s]", (_d("tau_L_rate", "d tau_L/dt"), _d("tau_R_rate", "d tau_R/dt", style="--"))),
         Panel("virtual_input", "virtual input u [m/s^2]", (_c("u", "u applied"), _c("u_lyap", "u (35)", style=":"), _c("u_bar", "u_bar (36)", style=":"), _c("u3", "u3 (37)", style="--"))),
         Panel("phase", "phase [1]", (_c("phase", "1: (35), 2: (36)-(37)"),)),
