@@ -249,7 +249,7 @@ class ControllerNode:
         if not self.sending:
             return
         codec = self.db.codec(f"Axis{node}_{command}")
-        msg = Frame(arbitration_id=codec.frame_id, data=codec.encode(values), is_extended_id=False)
+        msg = Frame.of(0.0, codec.frame_id, codec.encode(values))
         try:
             self.bus.send(msg)
         except can.CanError as e:

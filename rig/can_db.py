@@ -22,23 +22,41 @@ from cantools.database.can import Database, Message, Signal
 from .resources import dbc_dir
 
 class Frame(can.Message):
-    """A can.Message whose deep copy is cheap.
+    """A can.Message that is cheap to make and to copy.
 
-    python-can's virtual bus deep-copies every frame for each receiver; the
-    generic deepcopy of the payload and channel costs about three times a
-    plain construction, and the rig sends thousands of frames per simulated
-    second. The copy is as deep as before: a new payload bytearray.
+    python-can's virtual bus deep-copies every frame for each receiver, and the
+    rig sends thousands of frames per simulated second. can.Message's checked
+    constructor is most of that cost; a Frame fills the slots directly (`of` for
+    a classic data frame, `__deepcopy__` for a copy, as deep as before: a new
+    payload bytearray). `_SLOTS` pins the slots this relies on, so a python-can
+    that adds one fails at import, not with a half-made frame.
     """
 
     __slots__ = ()
+    _SLOTS = frozenset({"timestamp", "arbitration_id", "is_extended_id", "is_remote_frame", "is_error_frame", "channel",
+                        "dlc", "data", "is_fd", "is_rx", "bitrate_switch", "error_state_indicator"})  # fmt: skip
+
+    @classmethod
+    def of(cls, timestamp: float, arbitration_id: int, data: bytes) -> Frame:
+        """A classic data frame with a standard ID, as can.Message(...) with those fields makes it."""
+        f = object.__new__(cls)
+        f.timestamp, f.arbitration_id, f.is_extended_id = timestamp, arbitration_id, False
+        f.is_remote_frame = f.is_error_frame = f.is_fd = f.bitrate_switch = f.error_state_indicator = False
+        f.is_rx, f.channel, f.data, f.dlc = True, None, bytearray(data), len(data)
+        return f
 
     def __deepcopy__(self, memo: dict | None) -> Frame:
-        return Frame(
-            timestamp=self.timestamp, arbitration_id=self.arbitration_id, is_extended_id=self.is_extended_id,
-            is_remote_frame=self.is_remote_frame, is_error_frame=self.is_error_frame, channel=self.channel,
-            dlc=self.dlc, data=bytearray(self.data), is_fd=self.is_fd, is_rx=self.is_rx,
-            bitrate_switch=self.bitrate_switch, error_state_indicator=self.error_state_indicator,
-        )  # fmt: skip
+        f = object.__new__(Frame)
+        f.timestamp, f.arbitration_id, f.is_extended_id = self.timestamp, self.arbitration_id, self.is_extended_id
+        f.is_remote_frame, f.is_error_frame, f.channel = self.is_remote_frame, self.is_error_frame, self.channel
+        f.dlc, f.data, f.is_fd, f.is_rx = self.dlc, bytearray(self.data), self.is_fd, self.is_rx
+        f.bitrate_switch, f.error_state_indicator = self.bitrate_switch, self.error_state_indicator
+        return f
+
+
+_MESSAGE_SLOTS = {s for c in can.Message.__mro__ for s in getattr(c, "__slots__", ()) if s != "__weakref__"}
+if _MESSAGE_SLOTS != Frame._SLOTS:
+    raise ImportError(f"python-can's Message slots changed ({sorted(_MESSAGE_SLOTS ^ Frame._SLOTS)}): update rig.can_db.Frame")
 
 
 _INT_CODES = {8: "b", 16: "h", 32: "i", 64: "q"}  # lower case: signed, upper case: unsigned

@@ -242,13 +242,7 @@ class ODriveAxis:
 
     def _frame(self, command: str, t: float) -> can.Message:
         codec = self._codecs[command]
-        return Frame(
-            timestamp=t,
-            arbitration_id=codec.frame_id,
-            is_extended_id=False,
-            dlc=codec.length,
-            data=codec.encode(self._builders[command](t)),
-        )
+        return Frame.of(t, codec.frame_id, codec.encode(self._builders[command](t)))
 
     # -- time -----------------------------------------------------------------------------
 

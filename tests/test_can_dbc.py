@@ -229,3 +229,21 @@ def test_every_message_survives_a_python_can_bus(bus_pair) -> None:
         got = receiver.recv(timeout=1.0)
         assert got is not None and got.arbitration_id == message.frame_id and got.dlc == message.length
         assert _same(message.decode(got.data, decode_choices=False), values)
+
+
+def test_a_frame_is_the_message_python_can_would_make_and_copies_deeply() -> None:
+    """Frame fills can.Message's slots itself (speed); every slot must come out as the checked
+    constructor makes it, and the virtual bus's deep copy must not share the payload."""
+    import copy
+
+    import can
+
+    from rig.can_db import Frame
+
+    made = Frame.of(0.125, 0x109, b"\x01\x02\x03")
+    expected = can.Message(timestamp=0.125, arbitration_id=0x109, is_extended_id=False, data=b"\x01\x02\x03")
+    assert {s: getattr(made, s) for s in Frame._SLOTS} == {s: getattr(expected, s) for s in Frame._SLOTS}
+    twin = copy.deepcopy(made)
+    assert twin.equals(made) and type(twin) is Frame and twin.data is not made.data
+    twin.data[0] = 0xFF
+    assert made.data[0] == 0x01
