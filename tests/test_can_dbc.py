@@ -7,6 +7,7 @@ check of the DBC, which the rig's code then reads instead of restating them.
 
 from __future__ import annotations
 
+import copy
 import math
 import random
 import struct
@@ -18,7 +19,7 @@ import can
 import cantools
 import pytest
 
-from rig.can_db import Codec, RigDatabase, load_database, rig_database
+from rig.can_db import Codec, Frame, RigDatabase, load_database, rig_database
 from rig.resources import dbc_dir
 
 ODRIVE_NODES = {"ODrive_L": 8, "ODrive_R": 9}
@@ -234,12 +235,6 @@ def test_every_message_survives_a_python_can_bus(bus_pair) -> None:
 def test_a_frame_is_the_message_python_can_would_make_and_copies_deeply() -> None:
     """Frame fills can.Message's slots itself (speed); every slot must come out as the checked
     constructor makes it, and the virtual bus's deep copy must not share the payload."""
-    import copy
-
-    import can
-
-    from rig.can_db import Frame
-
     made = Frame.of(0.125, 0x109, b"\x01\x02\x03")
     expected = can.Message(timestamp=0.125, arbitration_id=0x109, is_extended_id=False, data=b"\x01\x02\x03")
     assert {s: getattr(made, s) for s in Frame._SLOTS} == {s: getattr(expected, s) for s in Frame._SLOTS}
