@@ -33,9 +33,11 @@ LZ_C0 = np.array([1.0, 1.0, 10.0, 20.0, 10.0, 10.0])  # the paper's c(0), as in 
 # (35) poles and the weight C of the x-alpha design change. FAST: both (35) poles at -8 rad/s and
 # C = diag(0.1, 0.1, 3, 2), the fastest of a sweep (poles 3-11 rad/s, C_x 1.2-10, C_x' 0.1-3);
 # ROBUST: tests/test_dao.py's retune for the mismatch cases (C = diag(0.1, 0.1, 1.2, 1)).
-# PLANNED: for the physical scenario, which runs this project's LeanPlan: FAST's poles and a stiffer
-# C = diag(0.1, 0.1, 30, 10), affordable once the plan carries the lean and leaves the loop only
-# the tracking error (without a plan, C_x = 10 falls).
+# PLANNED: this project's retune that rig/scenarios/dao-2019-physical.toml ships (with its LeanPlan):
+# FAST's poles and a stiffer C = diag(0.1, 0.1, 30, 10), affordable once the plan carries the lean
+# and leaves the loop only the tracking error (without a plan, C_x = 10 falls). TABLE_V: the paper's
+# Table V values as read, which dao-2019.toml ships, pinned for the physical plant as the comparison.
+TABLE_V = ["controller.params.k1=48.41", "controller.params.k2=39.27", "controller.params.c_diag=[0.1, 0.1, 1.2, 0.1]"]
 DAO_POLES = ["controller.params.k1=76.8", "controller.params.k2=19.2"]
 DAO_FAST = [*DAO_POLES, "controller.params.c_diag=[0.1, 0.1, 3.0, 2.0]"]
 DAO_ROBUST = [*DAO_POLES, "controller.params.c_diag=[0.1, 0.1, 1.2, 1.0]"]
@@ -173,10 +175,12 @@ def assert_dao_recovers(run: Run, t_tilt: float, t_heading: float = 5.0, t_posit
 # throws the robot 9 m forward, and taking that back costs lean. FAST settles at 3.80 s idealised,
 # inside the issue's 5 s. Physically every m/s^2 of acceleration needs 0.9 rad of lean, and without
 # a plan the tilt settled at 7.06 s (Table V) and 5.50 s (FAST); the physical scenario's LeanPlan
-# takes that to 6.51 s and 4.81 s (PLANNED: 4.49 s, test_dao_physical_meets_the_issues_5_s).
+# takes that to 6.51 s and 4.81 s, and the scenario ships PLANNED with it: 4.49 s
+# (test_dao_physical_meets_the_issues_5_s). Table V on the physical plant stays as the comparison.
 DAO_CASES = {
     "table-v-idealised": ("dao-2019", (), 7.0),
-    "table-v-physical": ("dao-2019-physical", (), 7.0),
+    "table-v-physical": ("dao-2019-physical", TABLE_V, 7.0),
+    "planned-physical": ("dao-2019-physical", (), 5.0),
     "fast-idealised": ("dao-2019", DAO_FAST, 4.5),
     "fast-physical": ("dao-2019-physical", DAO_FAST, 5.0),
 }
@@ -196,11 +200,14 @@ def test_dao_paper_scenario(tmp_path: Path, case: str) -> None:
 
 
 def test_dao_physical_meets_the_issues_5_s(tmp_path: Path) -> None:
-    """The issue's figures on the physical plant, with the scenario's LeanPlan and PLANNED (tilt
-    settled at 4.49 s, position at 4.35 s): the plan ran, from the switch, and held the lean it
-    promised (0.6 rad) to within the tracking error, after the 0.8 rad start."""
-    run = rig_run(tmp_path, "dao-2019-physical", "rig.duration=12.0", *DAO_PLANNED)
-    assert_dao_recovers(run, t_tilt=5.0)
+    """The issue's figures on the physical plant as `wiprig run dao-2019-physical` runs it (its
+    LeanPlan and PLANNED: tilt settled at 4.49 s, heading 1.77 s, position at 4.35 s): the plan ran,
+    from the switch, and held the lean it promised (0.6 rad) to within the tracking error, after the
+    0.8 rad start; the tuning is PLANNED's."""
+    run = rig_run(tmp_path, "dao-2019-physical", "rig.duration=12.0")
+    params = run.scenario.controller.params
+    assert (params["k1"], params["k2"], list(params["c_diag"]), params["plan"]) == (76.8, 19.2, [0.1, 0.1, 30.0, 10.0], True)
+    assert_dao_recovers(run, t_tilt=5.0, t_heading=2.0, t_position=4.5)
     switch = float(run.law["switch_time"][np.isfinite(run.law["switch_time"])][0])
     planned = np.isfinite(run.law["plan_T"])
     assert planned.any() and run.law["time"][planned][0] >= switch
@@ -212,7 +219,7 @@ def test_dao_physical_within_the_rigs_20_Nm_drives(tmp_path: Path) -> None:
     run = rig_run(tmp_path, "dao-2019-physical", "rig.duration=12.0", "drives.current_limit=40.0",
                   "controller.params.torque_limit=20.0")  # fmt: skip
     assert max(np.abs(run.plant["tau_L"]).max(), np.abs(run.plant["tau_R"]).max()) <= 20.0 + 1e-6
-    assert_dao_recovers(run, t_tilt=7.0)  # 6.55 s (7.09 s before the LeanPlan)
+    assert_dao_recovers(run, t_tilt=5.0)  # PLANNED: 4.71 s (Table V: 6.55 s; 7.09 s before the LeanPlan)
 
 
 def switch_torque_rate(run: Run) -> tuple[float, float]:
@@ -234,7 +241,7 @@ SWITCH_RATE_BOUND = {"dao-2019": 80_000.0, "dao-2019-physical": 11_000.0}
 def test_dao_backstepping_takes_the_jump_out_of_the_switch(tmp_path: Path, name: str) -> None:
     """(36)-(37) against the naive switch from (35) straight to u_bar, on the torque the drives
     gave; the paper's law, so without the physical scenario's LeanPlan (see the next test)."""
-    paper_law = ("rig.duration=2.0", "controller.params.plan=false")
+    paper_law = ("rig.duration=2.0", *TABLE_V, "controller.params.plan=false")  # PLANNED falls without its plan
     naive_run = rig_run(tmp_path, name, *paper_law, "controller.params.backstepping=false", folder="naive")
     naive, naive_elsewhere = switch_torque_rate(naive_run)
     paper, _ = switch_torque_rate(rig_run(tmp_path, name, *paper_law, folder="paper"))
@@ -246,10 +253,16 @@ def test_dao_backstepping_takes_the_jump_out_of_the_switch(tmp_path: Path, name:
 def test_dao_plan_starts_on_the_state_so_no_switch_jumps(tmp_path: Path, backstepping: bool) -> None:
     """The LeanPlan starts with no tracking error and x_d'' equal to (35)'s u, so u_bar = u at the
     switch: the torque rate there stays under the rest of the run's, even for the naive switch
-    (measured 1 510 and 1 520 N m/s against 3 800 elsewhere; 7 600 and 19 400 without the plan)."""
-    run = rig_run(tmp_path, "dao-2019-physical", "rig.duration=2.0", f"controller.params.backstepping={str(backstepping).lower()}")
+    (Table V's gains: measured 1 510 and 1 520 N m/s against 3 800 elsewhere; 7 600 and 19 400
+    without the plan). With the shipped PLANNED, whose switch comes at 0.37 s, 2 570 and 3 220 N m/s
+    against 3 560 and 9 450 elsewhere: under the run's largest, not half of it."""
+    bs = f"controller.params.backstepping={str(backstepping).lower()}"
+    run = rig_run(tmp_path, "dao-2019-physical", "rig.duration=2.0", *TABLE_V, bs, folder="table-v")
     at_switch, elsewhere = switch_torque_rate(run)
     assert at_switch < 0.5 * elsewhere, f"{at_switch:.0f} N m/s at the switch, {elsewhere:.0f} elsewhere"
+    at_switch, elsewhere = switch_torque_rate(rig_run(tmp_path, "dao-2019-physical", "rig.duration=2.0", bs, folder="shipped"))
+    bound = 3_000.0 if backstepping else 3_500.0  # 2 570 and 3 220 measured
+    assert at_switch < min(bound, 0.8 * elsewhere), f"{at_switch:.0f} N m/s at the switch, {elsewhere:.0f} elsewhere"
 
 
 def dao_mismatch(f_m: float, f_J: float) -> list[str]:
@@ -268,7 +281,7 @@ def dao_mismatch(f_m: float, f_J: float) -> list[str]:
 # f_m 0.8, f_J 1.2). Physical, the scenario's LeanPlan with PLANNED: tilt 5.56-7.01 s, position
 # 4.39-5.39 s (ROBUST without the plan: 5.73-7.88 s and 6.42-9.09 s). The plan's lean is the
 # model's, 22 % short for a 20 % lighter pendulum, so the tracking error grows with the lean.
-DAO_MISMATCH = {"dao-2019": (DAO_ROBUST, 7.0), "dao-2019-physical": (DAO_PLANNED, 7.5)}
+DAO_MISMATCH = {"dao-2019": (DAO_ROBUST, 7.0), "dao-2019-physical": ((), 7.5)}  # physical: as shipped, PLANNED
 
 
 @pytest.mark.parametrize("name", ["dao-2019", "dao-2019-physical"])
