@@ -55,7 +55,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import cached_property
 
 import numpy as np
@@ -269,6 +269,66 @@ class LeanPlan:
         return xi_d, float((phi - self.lean * y4) / beta)
 
 
+class PitchEstimator:
+    """This project's extension to Dao et al. (docs/papers.md, "Estimating the pendulum"): the body
+    mass m and pitch inertia about the axle J_a by least squares on the pitch row (13)-(14),
+        m (l c x'' - g l s - l^2 s c omega^2) + J_a alpha'' = -k ts + (dI - m l^2) s c omega^2,
+    linear in (m, J_a) (dI - m l^2 = I_body_roll - I_body_yaw is known), in its integral form over
+    a sliding window of `window` samples, so that no signal is differentiated: with c x'' =
+    d(c v)/dt + s alpha' v,
+        m (l [c v] + l I(s alpha' v) - g l I(s) - l^2 I(s c w^2)) + J_a [alpha']
+            = -k I(ts) + (dI - m l^2) I(s c w^2),
+    [q] the change of q over the window, I(q) its integral (trapezoidal; ts held over each period,
+    as the drives apply it). A Gaussian prior at the model's (m, J_a) with relative spread `spread`
+    regularises it: on the paper's model (k = 0) the row is homogeneous and only J_a / m is in the
+    data; the scale then comes from the prior."""
+
+    def __init__(self, model: Model, window: int = 14, noise: float = 1.0, spread: float = 0.5) -> None:
+        self.model, self.window, self.noise = model, window, noise
+        self.theta0 = np.array([model.m, model.J_a])
+        self.info0 = np.diag(1.0 / (spread * self.theta0) ** 2)
+        self.info = self.info0.copy()
+        self.rhs = self.info0 @ self.theta0
+        self.history: list[np.ndarray] = []  # per sample: alpha', c v, then the running integrals
+        self._last: tuple[float, float, float] | None = None  # s a' v, s, s c w^2 at the last sample
+        self._sums = np.zeros(4)  # I(s a' v), I(s), I(s c w^2), I(ts)
+
+    def update(self, alpha: float, alpha_dot: float, v: float, omega: float, ts: float, h: float) -> None:
+        """One sample: the state now and the summed wheel torque ts applied over the last period."""
+        mdl = self.model
+        s, c = math.sin(alpha), math.cos(alpha)
+        now = (s * alpha_dot * v, s, s * c * omega**2)
+        if self._last is not None:
+            self._sums += h * np.array([*(0.5 * (a + b) for a, b in zip(self._last, now)), ts])
+        self._last = now
+        self.history.append(np.array([alpha_dot, c * v, *self._sums]))
+        if len(self.history) <= self.window:
+            return
+        old, new = self.history.pop(0), self.history[-1]
+        d = new - old  # [alpha'], [c v], I(s a' v), I(s), I(s c w^2), I(ts)
+        phi = np.array([mdl.l * (d[1] + d[2]) - mdl.g * mdl.l * d[3] - mdl.l**2 * d[4], d[0]])
+        y = -mdl.k * d[5] + (mdl.dI - mdl.m * mdl.l**2) * d[4]
+        w = 1.0 / (self.noise * self.window * h) ** 2  # the row's error: noise [N m] over the window
+        self.info += w * np.outer(phi, phi)
+        self.rhs += w * phi * y
+
+    def estimate(self) -> np.ndarray:
+        """(m, J_a) now, each held within a factor 2 of the model's. With k = 0 (the paper's model)
+        the data fix only J_a / m: m stays the model's and J_a is its conditional estimate."""
+        if self.model.k == 0.0:
+            m = self.theta0[0]
+            theta = np.array([m, (self.rhs[1] - self.info[1, 0] * m) / self.info[1, 1]])
+        else:
+            theta = np.linalg.solve(self.info, self.rhs)
+        return np.clip(theta, 0.5 * self.theta0, 2.0 * self.theta0)
+
+    def model_estimate(self) -> Model:
+        """The law's model with m and J_a estimated (dI and m11 move with m)."""
+        m, J_a = (float(e) for e in self.estimate())
+        mdl = self.model
+        return replace(mdl, m=m, J_a=J_a, dI=mdl.dI + (m - mdl.m) * mdl.l**2, m11=mdl.m11 + (m - mdl.m))
+
+
 # Table V of the paper: its design choices (the gains u1 and u3 it lists are results, synthesised here).
 GAMMA = 1.5
 H_DIAG = (100.0, 1.0)
@@ -279,6 +339,8 @@ KAPPA = 100.0
 SWITCH_TILT, SWITCH_RATE = 0.3, 1.0  # rad, rad/s
 # this project's LeanPlan (not the paper's): the planned lean's bound and the ramps' length
 PLAN_LEAN, PLAN_RAMP = 0.6, 0.5  # rad, s
+# this project's PitchEstimator (not the paper's): its window in control periods (70 ms at 200 Hz)
+ESTIMATE_WINDOW = 14
 
 
 class Dao:
@@ -306,10 +368,16 @@ class Dao:
         plan: bool = False,
         plan_lean: float = PLAN_LEAN,
         plan_ramp: float = PLAN_RAMP,
+        estimate: bool = False,
+        estimate_window: int = ESTIMATE_WINDOW,
     ) -> None:
         """`backstepping=False` is the naive variant the paper improves on: u jumps from (35) to u_bar.
         `plan=True` adds this project's LeanPlan at the switch: phase 2 tracks a reference planned to
-        lean at most `plan_lean` rad, with its lean and x_d'' fed forward (docs/papers.md)."""
+        lean at most `plan_lean` rad, with its lean and x_d'' fed forward (docs/papers.md).
+        `estimate=True` adds this project's PitchEstimator: through phase 1 it estimates the body mass
+        and pitch inertia from the pitch row (window `estimate_window` periods); at the switch the
+        law adopts them (certainty equivalence): (36)'s F, G, K, P2 and K_xi are synthesised again,
+        and the plan and (29) use the estimated model."""
         self.model = mdl = Model.from_params(params)
         self.period = period
         self.k1, self.k2, self.kappa = k1, k2, kappa
@@ -317,6 +385,8 @@ class Dao:
         self.backstepping = backstepping
         self.torque_limit = torque_limit
         self.plan, self.plan_lean, self.plan_ramp = plan, plan_lean, plan_ramp
+        self.estimate, self.estimate_window = estimate, estimate_window
+        self.model0, self.margin = mdl, margin
 
         # heading, (17)-(19)
         self.A = np.array([[0.0, 1.0], [0.0, 0.0]])
@@ -328,12 +398,16 @@ class Dao:
         self.K_heading = (self.B1.T @ self.P1).ravel()  # u1_bar = -K_heading @ [theta_e, theta_e']
 
         # tilt and position, (36)
-        self.F, self.G, self.K = mdl.linear_xi()
         self.C = np.diag(c_diag)
         self.gamma_x = gamma_x
-        self.P2 = hinf_riccati(self.F, self.G, self.K, self.C, gamma_x, margin)
-        self.K_xi = (self.G.T @ self.P2).ravel()  # u_bar = -K_xi @ xi
+        self._synthesise_xi(mdl)
         self.reset()
+
+    def _synthesise_xi(self, mdl: Model) -> None:
+        """(36)'s (F, G, K) from the model and P2, K_xi of its H-infinity design."""
+        self.F, self.G, self.K = mdl.linear_xi()
+        self.P2 = hinf_riccati(self.F, self.G, self.K, self.C, self.gamma_x, self.margin)
+        self.K_xi = (self.G.T @ self.P2).ravel()  # u_bar = -K_xi @ xi
 
     def reset(self) -> None:
         """Back to the first phase (before the switch)."""
@@ -342,6 +416,11 @@ class Dao:
         self.steps = 0
         self.switch_time = math.nan
         self.lean_plan: LeanPlan | None = None
+        if self.model is not self.model0:
+            self.model = self.model0
+            self._synthesise_xi(self.model0)
+        self.estimator = PitchEstimator(self.model0, window=self.estimate_window) if self.estimate else None
+        self._ts_prev = 0.0
         self._internals: dict[str, float] = {}
 
     def closed_loop_matrix(self) -> np.ndarray:
@@ -371,9 +450,15 @@ class Dao:
         s, v, alpha, alpha_dot, theta, omega = (float(e) for e in x)
         mdl, h = self.model, self.period
         xi = np.array([alpha, alpha_dot, s - ref.s, v - ref.v])
+        if self.estimator is not None and self.phase == 1:
+            self.estimator.update(alpha, alpha_dot, v, omega, self._ts_prev, h)
         u_lyap = self.lyapunov_tilt(alpha, alpha_dot, omega)
         if self.phase == 1 and abs(alpha) <= self.switch_tilt and abs(alpha_dot) <= self.switch_rate:
             self.phase, self.u3, self.switch_time = 2, u_lyap, self.steps * h
+            if self.estimator is not None:  # certainty equivalence: phase 2 on the estimated model
+                self.model = mdl = self.estimator.model_estimate()
+                self._synthesise_xi(mdl)
+                u_lyap = self.u3 = self.lyapunov_tilt(alpha, alpha_dot, omega)
             if self.plan:  # from the state and the u applied now: no tracking error, no jump in u
                 self.lean_plan = LeanPlan.from_state(xi, u_lyap, mdl, self.plan_lean, self.plan_ramp)
         # the planned reference (zero without a plan): (36)-(37) act on the error e = xi - xi_d
@@ -407,7 +492,9 @@ class Dao:
         head = 2 * lim - abs(ts)
         diff = min(max(diff, -head), head)
         self.steps += 1
+        self._ts_prev = ts
         self._internals.update(
+            m_model=mdl.m, J_a_model=mdl.J_a,
             phase=float(self.phase), switch_time=self.switch_time, u=u, u_lyap=u_lyap, u_bar=u_bar, u3=self.u3, z=z,
             theta_e=theta_e, theta_dot_e=theta_dot_e, alpha=alpha, alpha_dot=alpha_dot, x_e=e[2], x_dot_e=e[3],
             alpha_d=float(xi_d[0]), x_d=float(xi_d[2]), u_d=u_d, plan_T=self.lean_plan.T if self.lean_plan else math.nan,

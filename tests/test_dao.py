@@ -13,7 +13,7 @@ import math
 import numpy as np
 import pytest
 
-from controllers.dao import Dao, LeanPlan, Model, bang_bang, hermite, hinf_riccati, rest_state, riccati_residual
+from controllers.dao import Dao, LeanPlan, Model, PitchEstimator, bang_bang, hermite, hinf_riccati, rest_state, riccati_residual
 from controllers.linear_model import linearise
 from controllers.lqr import Reference
 from rig.plant import Plant
@@ -355,3 +355,74 @@ def test_the_law_plans_at_the_switch_and_not_when_the_goal_is_too_close():
     near = Dao({**DAO, "reaction_torque": True}, PERIOD, plan=True)
     near.control(np.array([-1.5 + 0.001, 0.0, 0.0, 0.0, 0.0, 0.0]), REF)
     assert near.lean_plan is None and math.isnan(near.internals()["plan_T"])
+
+
+def pitch_row_samples(m: float, J_a: float, k: float, h: float = 0.005, t_end: float = 1.0):
+    """Samples (alpha, alpha', v, omega, ts, h) on which the pitch row holds for a body (m, J_a):
+    alpha = 0.3 sin 3t, omega = 0. With k = 1: x = 0.5 sin 2t and ts = -(m l c x'' + J_a alpha'' -
+    m g l s), taken at each period's midpoint (what a torque held over the period amounts to, to
+    O(h^2)). With k = 0 the row fixes x'' = (g s - J_a alpha'' / (m l)) / c, v integrated finely."""
+    l, g = DAO["l_com"], DAO["g"]
+
+    def row(t: float) -> tuple[float, float, float]:  # alpha, alpha'', x'' (k = 1: the chosen one)
+        a, add = 0.3 * math.sin(3 * t), -2.7 * math.sin(3 * t)
+        xdd = -2.0 * math.sin(2 * t) if k else (g * math.sin(a) - J_a * add / (m * l)) / math.cos(a)
+        return a, add, xdd
+
+    def ts_at(t: float) -> float:
+        a, add, xdd = row(t)
+        return -(m * l * math.cos(a) * xdd + J_a * add - m * g * l * math.sin(a)) / k if k else 0.0
+
+    v, fine = 1.0 if k else 0.0, 50
+    for n in range(int(round(t_end / h)) + 1):
+        t = n * h
+        yield 0.3 * math.sin(3 * t), 0.9 * math.cos(3 * t), v, 0.0, ts_at(t - 0.5 * h), h
+        if not k:  # v(t + h): trapezoid over fine substeps
+            v += sum(0.5 * (row(t + i * h / fine)[2] + row(t + (i + 1) * h / fine)[2]) for i in range(fine)) * h / fine
+        else:
+            v = math.cos(2 * (t + h))
+
+
+@pytest.mark.parametrize("m, J_a", [(1.2, 0.8 * 1.5 * 1.44), (1.8, 1.2 * 1.5 * 1.44)])
+def test_pitch_estimator_recovers_the_body_by_hand(m, J_a):
+    """This project's PitchEstimator on exact data of a body 20 % off the model's (1.5 kg, 2.16 kg m^2):
+    the window's integral row is exact up to the quadrature, so m and J_a come back to 0.5 %."""
+    est = PitchEstimator(Model.from_params({**DAO, "reaction_torque": True}))
+    for sample in pitch_row_samples(m, J_a, k=1.0):
+        est.update(*sample)
+    assert est.estimate() == pytest.approx([m, J_a], rel=5e-3)
+    mdl = est.model_estimate()
+    assert (mdl.m, mdl.J_a) == pytest.approx((m, J_a), rel=5e-3)
+    assert mdl.m11 - Model.from_params(DAO).m11 == pytest.approx(m - 1.5, abs=0.01)  # 56.5 kg + the change in m
+
+
+def test_pitch_estimator_without_data_is_the_model_and_on_the_papers_model_finds_the_ratio():
+    """No window complete: the prior, the model's (1.5, 2.16). k = 0: the row is homogeneous, so only
+    J_a / m is in it; m stays the model's 1.5 kg and J_a = 1.5 * J_a / m of the data's body
+    (1.2 kg with 0.8 * 2.16: l_e = J_a / (m l) = 1.2 m, J_a = 2.16; 1.2 kg with 1.2 * 2.16: 3.24)."""
+    model = Model.from_params({**DAO, "reaction_torque": False})
+    est = PitchEstimator(model, window=14)
+    assert est.estimate() == pytest.approx([1.5, 2.16])
+    for m, J_a, expected in [(1.2, 0.8 * 2.16, 2.16), (1.2, 1.2 * 2.16, 3.24)]:
+        est = PitchEstimator(model)
+        for sample in pitch_row_samples(m, J_a, k=0.0):
+            est.update(*sample)
+        assert est.estimate() == pytest.approx([1.5, expected], rel=5e-3)
+
+
+def test_the_law_adopts_the_estimate_at_the_switch_and_reset_restores_the_model():
+    """estimate=True: the model (and (36)'s H-infinity gain K_xi) change at the switch only, to the
+    estimator's; reset() goes back to the scenario's model and gains."""
+    params = {**DAO, "reaction_torque": True}
+    law = Dao(params, estimate=True)
+    nominal = law.K_xi.copy()
+    est = law.estimator
+    for sample in pitch_row_samples(1.2, 1.728, k=1.0):
+        est.update(*sample)
+    est.update = lambda *sample: None  # the one state below is no trajectory: keep it out of the data
+    law.control(np.array([0.0, 0.0, 0.1, 0.0, 0.0, 0.0]), Reference(s=-0.5))  # in the box: switches
+    assert law.phase == 2 and (law.model.m, law.model.J_a) == pytest.approx((1.2, 1.728), rel=5e-3)
+    assert not np.allclose(law.K_xi, nominal)
+    assert law.K_xi == pytest.approx(Dao({**params, "m_body": 1.2, "I_body_pitch": 1.728 - 1.2 * 1.44}).K_xi, rel=2e-2)
+    law.reset()
+    assert law.model is law.model0 and law.K_xi == pytest.approx(nominal)

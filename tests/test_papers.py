@@ -37,7 +37,12 @@ LZ_C0 = np.array([1.0, 1.0, 10.0, 20.0, 10.0, 10.0])  # the paper's c(0), as in 
 # FAST's poles and a stiffer C = diag(0.1, 0.1, 30, 10), affordable once the plan carries the lean
 # and leaves the loop only the tracking error (without a plan, C_x = 10 falls). TABLE_V: the paper's
 # Table V values as read, which dao-2019.toml ships, pinned for the physical plant as the comparison.
+# PLAN_06: the physical scenario's plan before this project's PitchEstimator (plan_lean 0.6 rad, no
+# estimate), which the shipped file now runs with plan_lean 0.75 (docs/papers.md); the figures
+# measured with it stay tested. ESTIMATE: the PitchEstimator on, as the physical scenario ships it.
 TABLE_V = ["controller.params.k1=48.41", "controller.params.k2=39.27", "controller.params.c_diag=[0.1, 0.1, 1.2, 0.1]"]
+PLAN_06 = ["controller.params.plan_lean=0.6", "controller.params.estimate=false"]
+ESTIMATE = ["controller.params.estimate=true", "controller.params.estimate_window=14"]
 DAO_POLES = ["controller.params.k1=76.8", "controller.params.k2=19.2"]
 DAO_FAST = [*DAO_POLES, "controller.params.c_diag=[0.1, 0.1, 3.0, 2.0]"]
 DAO_ROBUST = [*DAO_POLES, "controller.params.c_diag=[0.1, 0.1, 1.2, 1.0]"]
@@ -175,14 +180,17 @@ def assert_dao_recovers(run: Run, t_tilt: float, t_heading: float = 5.0, t_posit
 # throws the robot 9 m forward, and taking that back costs lean. FAST settles at 3.80 s idealised,
 # inside the issue's 5 s. Physically every m/s^2 of acceleration needs 0.9 rad of lean, and without
 # a plan the tilt settled at 7.06 s (Table V) and 5.50 s (FAST); the physical scenario's LeanPlan
-# takes that to 6.51 s and 4.81 s, and the scenario ships PLANNED with it: 4.49 s
-# (test_dao_physical_meets_the_issues_5_s). Table V on the physical plant stays as the comparison.
+# takes that to 6.51 s and 4.81 s (plan_lean 0.6), PLANNED with it to 4.49 s. The scenario ships
+# PLANNED with plan_lean 0.75 and the PitchEstimator: 4.11 s (test_dao_physical_meets_the_issues_5_s).
+# Table V on the physical plant stays as the comparison. FAST idealised with the estimator: 3.93 s.
 DAO_CASES = {
     "table-v-idealised": ("dao-2019", (), 7.0),
-    "table-v-physical": ("dao-2019-physical", TABLE_V, 7.0),
-    "planned-physical": ("dao-2019-physical", (), 5.0),
+    "table-v-physical": ("dao-2019-physical", (*TABLE_V, *PLAN_06), 7.0),
+    "planned-physical-plan-0.6": ("dao-2019-physical", PLAN_06, 5.0),
+    "shipped-physical": ("dao-2019-physical", (), 4.5),
     "fast-idealised": ("dao-2019", DAO_FAST, 4.5),
-    "fast-physical": ("dao-2019-physical", DAO_FAST, 5.0),
+    "fast-idealised-estimate": ("dao-2019", (*DAO_FAST, *ESTIMATE), 4.5),
+    "fast-physical": ("dao-2019-physical", (*DAO_FAST, *PLAN_06), 5.0),
 }
 
 
@@ -200,18 +208,21 @@ def test_dao_paper_scenario(tmp_path: Path, case: str) -> None:
 
 
 def test_dao_physical_meets_the_issues_5_s(tmp_path: Path) -> None:
-    """The issue's figures on the physical plant as `wiprig run dao-2019-physical` runs it (its
-    LeanPlan and PLANNED: tilt settled at 4.49 s, heading 1.77 s, position at 4.35 s): the plan ran,
-    from the switch, and held the lean it promised (0.6 rad) to within the tracking error, after the
-    0.8 rad start; the tuning is PLANNED's."""
+    """The issue's figures on the physical plant as `wiprig run dao-2019-physical` runs it (PLANNED,
+    its LeanPlan at 0.75 rad and the PitchEstimator: tilt settled at 4.11 s, heading 1.77 s,
+    position at 3.98 s): the plan ran, from the switch, and held the lean it promised (0.75 rad) to
+    within the tracking error, after the 0.8 rad start; the estimate is the plant's to 3 % (m 1.46 kg,
+    2.4 % low; replayed on plant truth the estimator is exact, so that is the measured signals')."""
     run = rig_run(tmp_path, "dao-2019-physical", "rig.duration=12.0")
     params = run.scenario.controller.params
     assert (params["k1"], params["k2"], list(params["c_diag"]), params["plan"]) == (76.8, 19.2, [0.1, 0.1, 30.0, 10.0], True)
-    assert_dao_recovers(run, t_tilt=5.0, t_heading=2.0, t_position=4.5)
+    assert (params["plan_lean"], params["estimate"]) == (0.75, True)
+    assert_dao_recovers(run, t_tilt=4.5, t_heading=2.0, t_position=4.5)
+    assert run.law["m_model"][-1] == pytest.approx(1.5, rel=0.03) and run.law["J_a_model"][-1] == pytest.approx(2.16, rel=0.03)
     switch = float(run.law["switch_time"][np.isfinite(run.law["switch_time"])][0])
     planned = np.isfinite(run.law["plan_T"])
     assert planned.any() and run.law["time"][planned][0] >= switch
-    assert run.after(run.plant["alpha"], switch + 0.02).max() < 0.7, "leaned past the plan's bound (0.64 rad measured)"
+    assert run.after(run.plant["alpha"], switch + 0.02).max() < 0.8, "leaned past the plan's bound"
 
 
 def test_dao_physical_within_the_rigs_20_Nm_drives(tmp_path: Path) -> None:
@@ -219,7 +230,7 @@ def test_dao_physical_within_the_rigs_20_Nm_drives(tmp_path: Path) -> None:
     run = rig_run(tmp_path, "dao-2019-physical", "rig.duration=12.0", "drives.current_limit=40.0",
                   "controller.params.torque_limit=20.0")  # fmt: skip
     assert max(np.abs(run.plant["tau_L"]).max(), np.abs(run.plant["tau_R"]).max()) <= 20.0 + 1e-6
-    assert_dao_recovers(run, t_tilt=5.0)  # PLANNED: 4.71 s (Table V: 6.55 s; 7.09 s before the LeanPlan)
+    assert_dao_recovers(run, t_tilt=5.0)  # as shipped: 4.76 s (Table V: 6.55 s; 7.09 s before the LeanPlan)
 
 
 def switch_torque_rate(run: Run) -> tuple[float, float]:
@@ -241,7 +252,7 @@ SWITCH_RATE_BOUND = {"dao-2019": 80_000.0, "dao-2019-physical": 11_000.0}
 def test_dao_backstepping_takes_the_jump_out_of_the_switch(tmp_path: Path, name: str) -> None:
     """(36)-(37) against the naive switch from (35) straight to u_bar, on the torque the drives
     gave; the paper's law, so without the physical scenario's LeanPlan (see the next test)."""
-    paper_law = ("rig.duration=2.0", *TABLE_V, "controller.params.plan=false")  # PLANNED falls without its plan
+    paper_law = ("rig.duration=2.0", *TABLE_V, *PLAN_06, "controller.params.plan=false")  # PLANNED falls without its plan
     naive_run = rig_run(tmp_path, name, *paper_law, "controller.params.backstepping=false", folder="naive")
     naive, naive_elsewhere = switch_torque_rate(naive_run)
     paper, _ = switch_torque_rate(rig_run(tmp_path, name, *paper_law, folder="paper"))
@@ -254,15 +265,15 @@ def test_dao_plan_starts_on_the_state_so_no_switch_jumps(tmp_path: Path, backste
     """The LeanPlan starts with no tracking error and x_d'' equal to (35)'s u, so u_bar = u at the
     switch: the torque rate there stays under the rest of the run's, even for the naive switch
     (Table V's gains: measured 1 510 and 1 520 N m/s against 3 800 elsewhere; 7 600 and 19 400
-    without the plan). With the shipped PLANNED, whose switch comes at 0.37 s, 2 570 and 3 220 N m/s
-    against 3 560 and 9 450 elsewhere: under the run's largest, not half of it."""
+    without the plan). As shipped (PLANNED, whose switch comes at 0.37 s, the estimate adopted
+    there), 2 770 and 3 350 N m/s against 3 560 and 10 070 elsewhere: under the run's largest."""
     bs = f"controller.params.backstepping={str(backstepping).lower()}"
-    run = rig_run(tmp_path, "dao-2019-physical", "rig.duration=2.0", *TABLE_V, bs, folder="table-v")
+    run = rig_run(tmp_path, "dao-2019-physical", "rig.duration=2.0", *TABLE_V, *PLAN_06, bs, folder="table-v")
     at_switch, elsewhere = switch_torque_rate(run)
     assert at_switch < 0.5 * elsewhere, f"{at_switch:.0f} N m/s at the switch, {elsewhere:.0f} elsewhere"
     at_switch, elsewhere = switch_torque_rate(rig_run(tmp_path, "dao-2019-physical", "rig.duration=2.0", bs, folder="shipped"))
-    bound = 3_000.0 if backstepping else 3_500.0  # 2 570 and 3 220 measured
-    assert at_switch < min(bound, 0.8 * elsewhere), f"{at_switch:.0f} N m/s at the switch, {elsewhere:.0f} elsewhere"
+    bound = 3_000.0 if backstepping else 3_600.0  # 2 770 and 3 350 measured
+    assert at_switch < min(bound, 0.85 * elsewhere), f"{at_switch:.0f} N m/s at the switch, {elsewhere:.0f} elsewhere"
 
 
 def dao_mismatch(f_m: float, f_J: float) -> list[str]:
@@ -276,20 +287,29 @@ def dao_mismatch(f_m: float, f_J: float) -> list[str]:
             f"controller.params.model={{m_body = {m0}, I_body_pitch = {I_model}}}"]  # fmt: skip
 
 
-# per plant: the tuning and the tilt bound its worst case meets. Idealised, ROBUST (no plan): tilt
-# settled at 5.63-6.33 s, position at 6.65-7.69 s (FAST, faster when the model is right, falls at
-# f_m 0.8, f_J 1.2). Physical, the scenario's LeanPlan with PLANNED: tilt 5.56-7.01 s, position
-# 4.39-5.39 s (ROBUST without the plan: 5.73-7.88 s and 6.42-9.09 s). The plan's lean is the
-# model's, 22 % short for a 20 % lighter pendulum, so the tracking error grows with the lean.
-DAO_MISMATCH = {"dao-2019": (DAO_ROBUST, 7.0), "dao-2019-physical": ((), 7.5)}  # physical: as shipped, PLANNED
+# per plant: the tuning and the tilt bound its worst case meets, the issue's 5 s or tighter. With
+# this project's PitchEstimator the law adopts the estimated body at the switch. Idealised, FAST
+# with the estimator (no plan): tilt settled at 3.76-3.96 s, position 2.75-4.19 s (before: ROBUST
+# without it 5.63-6.33 s; FAST without it falls at f_m 0.8, f_J 1.2). Physical, as shipped (PLANNED,
+# plan_lean 0.75, the estimator): tilt 4.26-4.89 s, position 3.85-4.38 s (before: PLANNED with
+# plan_lean 0.6 and no estimate 5.56-7.01 s; the plan's lean was the model's, 22 % short for a 20 %
+# lighter pendulum).
+DAO_MISMATCH = {"dao-2019": ((*DAO_FAST, *ESTIMATE), 4.5), "dao-2019-physical": ((), 5.0)}
 
 
 @pytest.mark.parametrize("name", ["dao-2019", "dao-2019-physical"])
 @pytest.mark.parametrize("f_m, f_J", [(0.8, 0.8), (1.2, 1.2), (0.8, 1.2), (1.2, 0.8)])
 def test_dao_under_mismatch(tmp_path: Path, name: str, f_m: float, f_J: float) -> None:
     """Body mass and pitch inertia 20 % off the law's model, each way: no fall, no near-fall,
-    heading in 5 s, position in 10 s as asked; the tilt in DAO_MISMATCH's time, not the issue's 5 s."""
+    heading in 5 s, position in 10 s as asked (5 s measured); the tilt in DAO_MISMATCH's time, the
+    issue's 5 s or less; the estimate within 6 % of the plant's (J_a / m on the idealised plant)."""
     tuning, t_tilt = DAO_MISMATCH[name]
     run = rig_run(tmp_path, name, "rig.duration=12.0", *tuning, *dao_mismatch(f_m, f_J))
     assert_dao_recovers(run, t_tilt=t_tilt, t_position=10.0)
-    assert np.max(np.abs(run.plant["alpha"])) < 1.1, "no near-fall on the way"
+    assert np.max(np.abs(run.plant["alpha"])) < 0.85, "no lean past the 0.8 rad start"
+    m, J_a = run.scenario.plant.m_body, run.scenario.plant.I_body_pitch + run.scenario.plant.m_body * 1.2**2
+    m_hat, J_hat = run.law["m_model"][-1], run.law["J_a_model"][-1]
+    if run.scenario.plant.reaction_torque:
+        assert m_hat == pytest.approx(m, rel=0.06) and J_hat == pytest.approx(J_a, rel=0.02)
+    else:
+        assert J_hat / m_hat == pytest.approx(J_a / m, rel=0.06)
