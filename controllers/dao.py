@@ -47,6 +47,12 @@ planned at the switch with its acceleration bounded through the lean it needs, w
 x_d'' fed forward, so that (36)-(37) act on the tracking error xi - xi_d (docs/papers.md, "The
 lean-bounded reference"). The paper allows it: x_e = x - x_d, (36)'s x_d'' input, Assumption 2.
 
+This project's extension, not the paper's (off unless `estimate=True`): `PitchEstimator`, least
+squares on the integral of the pitch row (13)-(14) through phase 1 for the body mass and pitch
+inertia; at the switch the law adopts them (certainty equivalence: (36)'s design, the plan and (29)
+on the estimated model). The structure stays the paper's; only the model numbers it uses change
+(docs/papers.md, "Estimating the pendulum").
+
 The switch is latched: once (a, a') enters the set, the linear design holds. Tilt is positive with
 the centre of mass ahead of the axle, x forward, heading counter-clockwise, as the plant's.
 """
