@@ -289,7 +289,7 @@ def dao_mismatch(f_m: float, f_J: float) -> list[str]:
 
 # per plant: the tuning and the tilt bound its worst case meets, the 5 s or tighter. With
 # this project's PitchEstimator the law adopts the estimated body at the switch. Idealised, FAST
-# with the estimator (no plan): tilt settled at 3.76-3.96 s, position 2.75-4.19 s (before: ROBUST
+# with the estimator (no plan): tilt settled at 3.82-3.96 s, position 2.97-4.19 s (before: ROBUST
 # without it 5.63-6.33 s; FAST without it falls at f_m 0.8, f_J 1.2). Physical, as shipped (PLANNED,
 # plan_lean 0.75, the estimator): tilt 4.26-4.89 s, position 3.85-4.38 s (before: PLANNED with
 # plan_lean 0.6 and no estimate 5.56-7.01 s; the plan's lean was the model's, 22 % short for a 20 %
