@@ -36,13 +36,13 @@ LZ_C0 = np.array([1.0, 1.0, 10.0, 20.0, 10.0, 10.0])  # the paper's c(0), as in 
 # PLANNED: this project's retune that rig/scenarios/dao-2019-physical.toml ships (with its LeanPlan):
 # FAST's poles and a stiffer C = diag(0.1, 0.1, 30, 10), affordable once the plan carries the lean
 # and leaves the loop only the tracking error (without a plan, C_x = 10 falls). TABLE_V: the paper's
-# Table V values as read, which dao-2019.toml ships, pinned for the physical plant as the comparison.
+# Table V values as read, pinned as the comparison (both scenarios ship this project's retunes).
 # PLAN_06: the physical scenario's plan before this project's PitchEstimator (plan_lean 0.6 rad, no
 # estimate), which the shipped file now runs with plan_lean 0.75 (docs/papers.md); the figures
-# measured with it stay tested. ESTIMATE: the PitchEstimator on, as the physical scenario ships it.
+# measured with it stay tested. NO_ESTIMATE: the PitchEstimator off (both scenarios ship it on).
 TABLE_V = ["controller.params.k1=48.41", "controller.params.k2=39.27", "controller.params.c_diag=[0.1, 0.1, 1.2, 0.1]"]
 PLAN_06 = ["controller.params.plan_lean=0.6", "controller.params.estimate=false"]
-ESTIMATE = ["controller.params.estimate=true", "controller.params.estimate_window=14"]
+NO_ESTIMATE = ["controller.params.estimate=false"]
 DAO_POLES = ["controller.params.k1=76.8", "controller.params.k2=19.2"]
 DAO_FAST = [*DAO_POLES, "controller.params.c_diag=[0.1, 0.1, 3.0, 2.0]"]
 DAO_ROBUST = [*DAO_POLES, "controller.params.c_diag=[0.1, 0.1, 1.2, 1.0]"]
@@ -182,14 +182,14 @@ def assert_dao_recovers(run: Run, t_tilt: float, t_heading: float = 5.0, t_posit
 # a plan the tilt settled at 7.06 s (Table V) and 5.50 s (FAST); the physical scenario's LeanPlan
 # takes that to 6.51 s and 4.81 s (plan_lean 0.6), PLANNED with it to 4.49 s. The scenario ships
 # PLANNED with plan_lean 0.75 and the PitchEstimator: 4.11 s (test_dao_physical_meets_the_issues_5_s).
-# Table V on the physical plant stays as the comparison. FAST idealised with the estimator: 3.93 s.
+# Table V stays as the comparison. dao-2019 ships FAST with the estimator: 3.93 s.
 DAO_CASES = {
-    "table-v-idealised": ("dao-2019", (), 7.0),
+    "table-v-idealised": ("dao-2019", (*TABLE_V, *NO_ESTIMATE), 7.0),
+    "shipped-idealised": ("dao-2019", (), 4.5),
     "table-v-physical": ("dao-2019-physical", (*TABLE_V, *PLAN_06), 7.0),
     "planned-physical-plan-0.6": ("dao-2019-physical", PLAN_06, 5.0),
     "shipped-physical": ("dao-2019-physical", (), 4.5),
-    "fast-idealised": ("dao-2019", DAO_FAST, 4.5),
-    "fast-idealised-estimate": ("dao-2019", (*DAO_FAST, *ESTIMATE), 4.5),
+    "fast-idealised": ("dao-2019", (*DAO_FAST, *NO_ESTIMATE), 4.5),
     "fast-physical": ("dao-2019-physical", (*DAO_FAST, *PLAN_06), 5.0),
 }
 
@@ -288,13 +288,13 @@ def dao_mismatch(f_m: float, f_J: float) -> list[str]:
 
 
 # per plant: the tuning and the tilt bound its worst case meets, the issue's 5 s or tighter. With
-# this project's PitchEstimator the law adopts the estimated body at the switch. Idealised, FAST
-# with the estimator (no plan): tilt settled at 3.82-3.96 s, position 2.97-4.19 s (before: ROBUST
+# this project's PitchEstimator the law adopts the estimated body at the switch. Idealised, as
+# shipped (FAST with the estimator, no plan): tilt settled at 3.82-3.96 s, position 2.97-4.19 s (before: ROBUST
 # without it 5.63-6.33 s; FAST without it falls at f_m 0.8, f_J 1.2). Physical, as shipped (PLANNED,
 # plan_lean 0.75, the estimator): tilt 4.26-4.89 s, position 3.85-4.38 s (before: PLANNED with
 # plan_lean 0.6 and no estimate 5.56-7.01 s; the plan's lean was the model's, 22 % short for a 20 %
 # lighter pendulum).
-DAO_MISMATCH = {"dao-2019": ((*DAO_FAST, *ESTIMATE), 4.5), "dao-2019-physical": ((), 5.0)}
+DAO_MISMATCH = {"dao-2019": ((), 4.5), "dao-2019-physical": ((), 5.0)}
 
 
 @pytest.mark.parametrize("name", ["dao-2019", "dao-2019-physical"])
