@@ -126,7 +126,7 @@ def reduce_plant(path: Path, scenario: Scenario, columns: Sequence[str], derived
             data = np.loadtxt(lines, delimiter=",", usecols=usecols, ndmin=2)
             overlap = previous is not None
             rows_here = np.vstack([previous, data]) if overlap else data
-            previous = data[-1:]
+            previous = data[-1:].copy()  # copies: a view would keep the whole block alive
             values: dict[str, np.ndarray] = {c: rows_here[:, i] for i, c in enumerate(columns)}
             for name in derived:
                 if name in pieces:
@@ -138,7 +138,7 @@ def reduce_plant(path: Path, scenario: Scenario, columns: Sequence[str], derived
             for name in pieces:
                 y = values[name][overlap:]
                 pieces[name].append(_reduce(t, y, bucket))
-                samples[name].append(y[::bucket])
+                samples[name].append(y[::bucket].copy())
     empty = (np.empty(0), np.empty(0))
     return Reduced(
         envelopes={n: tuple(np.concatenate(a) for a in zip(*p)) if p else empty for n, p in pieces.items()},  # type: ignore[misc]
