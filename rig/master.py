@@ -147,6 +147,7 @@ class Rig:
         self._bus_errors_in_a_row = 0
         self._bus_failing_since: float | None = None
         self.controller_lost = False
+        self.stop_signal: int | None = None  # set by a signal handler: the loop stops at the next step
         self.lateness = Lateness()
         self._output_names = (*self.plant.real_outputs, *self.plant.bool_outputs)
         self.columns = [*INPUTS, *self._output_names]
@@ -171,6 +172,7 @@ class Rig:
         try:
             if self.lockstep:
                 for k in range(self.n_steps):
+                    self._stop_if_asked()
                     self._step(k, k * self.dt, self.dt)
                     if k % 1000 == 0:
                         bar.update(1000 if k else 1)
@@ -184,6 +186,11 @@ class Rig:
             self._publish_second(self.plant.time, final=True)
             self._event(self.plant.time, "rig", "run_end", scenario=self.s.name)
             self._stop_node()
+
+    def _stop_if_asked(self) -> None:
+        """A signal asked the run to stop (rig.run.stop_on_signals): stop here, between steps."""
+        if self.stop_signal is not None:
+            raise KeyboardInterrupt(f"signal {self.stop_signal}")
 
     def close(self) -> None:
         self._stop_node()
@@ -242,6 +249,7 @@ class Rig:
             self._node_thread = (thread, stop)
         anchor, k_anchor, k = time.perf_counter(), 0, 0
         while k < self.n_steps:
+            self._stop_if_asked()
             deadline = anchor + (k - k_anchor) * self.dt
             _sleep_until(deadline)
             late = time.perf_counter() - deadline

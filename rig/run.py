@@ -102,7 +102,7 @@ def run_scenario(
             internals.record = record
         outcome: dict[str, Any] = {}
         try:
-            with sigterm_as_interrupt():
+            with stop_on_signals(rig):
                 rig.run(record)
         except BusLost as e:
             outcome = {"status": "bus_lost", "error": str(e)}
@@ -118,18 +118,23 @@ def run_scenario(
 
 
 @contextmanager
-def sigterm_as_interrupt() -> Iterator[None]:
-    """SIGTERM ends a run like Ctrl-C does: the record is closed with status `interrupted`."""
+def stop_on_signals(rig: Rig) -> Iterator[None]:
+    """Ctrl-C and SIGTERM end the run at the next step boundary, never inside a write (a
+    KeyboardInterrupt in the middle of the BLF writer's object leaves a log no reader can parse),
+    and the record is closed with status `interrupted`. A second signal interrupts at once."""
 
     def handler(signum: int, frame: object) -> None:
-        raise KeyboardInterrupt(f"signal {signum}")
+        if rig.stop_signal is not None:
+            raise KeyboardInterrupt(f"signal {signum} (again)")
+        rig.stop_signal = signum
 
     try:
-        previous = signal.signal(signal.SIGTERM, handler)
+        previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
     except ValueError:  # not the main thread: leave signals alone
         yield
         return
     try:
         yield
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        for s, h in previous.items():
+            signal.signal(s, h)
