@@ -63,7 +63,7 @@ class LQR:
         """Torques (tau_L, tau_R) for the state x = [s, v, alpha, alpha_dot, theta, omega]."""
         e = np.asarray(x, dtype=float) - (ref.s, ref.v, 0.0, 0.0, ref.theta, ref.omega)
         lim = self.torque_limit
-        u = [min(max(float(x), -lim), lim) for x in -self.K @ e]  # np.clip costs more on two values
+        u = [min(max(float(tau), -lim), lim) for tau in -self.K @ e]  # np.clip costs more on two values
         self._last = (ref, e, u)
         return u[0], u[1]
 

@@ -48,7 +48,7 @@ from fmpy.simulation import Recorder
 from controllers.lqr import Reference
 from controllers.on_truth import lqr_feedback
 
-from .master import Lateness, _sleep_until
+from .master import Lateness, sleep_until
 from .plant import INPUTS
 from .resources import fmu_path
 from .run import run_scenario
@@ -194,7 +194,7 @@ def pacing_floor(seconds: float, step: float) -> dict[str, Any]:
     anchor = time.perf_counter()
     for k in range(round(seconds / step)):
         deadline = anchor + k * step
-        _sleep_until(deadline)
+        sleep_until(deadline)
         late = time.perf_counter() - deadline
         lateness.values.append(late)
         lateness.overruns += late > step

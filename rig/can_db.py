@@ -92,9 +92,8 @@ class Codec:
         self.length: int = message.length
         self.signal_names: tuple[str, ...] = tuple(s.name for s in message.signals)
         self._scales = tuple((s.scale, s.offset) for s in message.signals)
-        self._to_raw = tuple(s.conversion.numeric_scaled_to_raw for s in message.signals)
-        self._float = tuple(s.is_float for s in message.signals)
-        self._raw_range = tuple(_raw_range(s) for s in message.signals)
+        # per signal (scale, offset, is_float, raw low, raw high): what _to_raw needs
+        self._conversions = tuple((s.scale, s.offset, s.is_float, *_raw_range(s)) for s in message.signals)
         # one slot per struct item: a signal index (a whole-byte field) or the bit fields of one byte
         self._slots: list[int | tuple[_BitField, ...]] = []
         self._struct = struct.Struct(self._compile(message))
@@ -104,9 +103,9 @@ class Codec:
             if all(isinstance(slot, int) for slot in self._slots)
             else None
         )
-        # ... and encodes in one: raw = (value - offset) / scale, rounded and saturated unless float
+        # ... and encodes in one
         self._pack_items = (
-            tuple((self.signal_names[i], *self._scales[i], self._float[i], *self._raw_range[i]) for i in self._slots)  # type: ignore[index]
+            tuple((self.signal_names[i], self._conversions[i]) for i in self._slots)  # type: ignore[index]
             if self._items is not None
             else None
         )
@@ -144,11 +143,8 @@ class Codec:
     def encode(self, values: Mapping[str, float]) -> bytes:
         """The payload for `values` (physical units, every signal given)."""
         if self._pack_items is not None:
-            return self._struct.pack(*[
-                (values[name] - offset) / scale if is_float else min(max(round((values[name] - offset) / scale), low), high)
-                for name, scale, offset, is_float, low, high in self._pack_items
-            ])  # fmt: skip
-        raw = [self._raw(i, values[name]) for i, name in enumerate(self.signal_names)]
+            return self._struct.pack(*[_to_raw(values[name], *conversion) for name, conversion in self._pack_items])
+        raw = [_to_raw(values[name], *self._conversions[i]) for i, name in enumerate(self.signal_names)]
         packed = []
         for slot in self._slots:
             if isinstance(slot, int):
@@ -159,13 +155,6 @@ class Codec:
                     byte |= (int(raw[f.index]) & ((1 << f.length) - 1)) << f.shift
                 packed.append(byte)
         return self._struct.pack(*packed)
-
-    def _raw(self, index: int, value: float) -> int | float:
-        raw = self._to_raw[index](value)
-        if self._float[index]:
-            return raw
-        low, high = self._raw_range[index]
-        return min(max(raw, low), high)
 
     def decode(self, data: bytes | bytearray) -> dict[str, int | float]:
         """Physical values by signal name, as cantools' `decode(..., decode_choices=False)`."""
@@ -186,6 +175,13 @@ class Codec:
             name: r * scale + offset
             for name, r, (scale, offset) in zip(self.signal_names, raw, self._scales, strict=True)
         }
+
+
+def _to_raw(value: float, scale: float, offset: float, is_float: bool, low: int, high: int) -> int | float:
+    """cantools' scaled-to-raw conversion ((value - offset) / scale, rounded unless float), then
+    saturated at the raw range."""
+    raw = (value - offset) / scale
+    return raw if is_float else min(max(round(raw), low), high)
 
 
 def _raw_range(s: Signal) -> tuple[int, int]:

@@ -251,7 +251,7 @@ class Rig:
         while k < self.n_steps:
             self._stop_if_asked()
             deadline = anchor + (k - k_anchor) * self.dt
-            _sleep_until(deadline)
+            sleep_until(deadline)
             late = time.perf_counter() - deadline
             self.lateness.values.append(late)
             h, advance = self.dt, 1
@@ -363,11 +363,11 @@ class Rig:
     # -- plant and devices ------------------------------------------------------------------------
 
     def _read_outputs(self) -> dict[str, float]:
-        self._reals, self._bools = self.plant.real_values(), self.plant.bool_values()
-        return dict(zip(self._output_names, (*self._reals, *self._bools)))
+        self._outputs = (*self.plant.real_values(), *self.plant.bool_values())  # in _output_names' order
+        return dict(zip(self._output_names, self._outputs))
 
     def _row(self) -> list[float]:
-        return [*self._u, *self._reals, *self._bools]
+        return [*self._u, *self._outputs]
 
     def _watch_plant(self, t: float) -> None:
         y = self._y
@@ -460,7 +460,7 @@ def _tilt_step_torque(s: Scenario) -> tuple[float, float] | None:
     return step.t, 2 * step.alpha * delta0 / (m11 * TILT_STEP_PULSE**2)
 
 
-def _sleep_until(deadline: float) -> None:
+def sleep_until(deadline: float) -> None:
     """Sleep most of the way, then spin: time.sleep alone overshoots by ~50-100 us."""
     while (remaining := deadline - time.perf_counter()) > 0:
         if remaining > 3e-4:

@@ -250,7 +250,7 @@ class ODriveAxis:
         """Run the watchdog and the current loop up to t (never backwards)."""
         if t <= self._t:
             return
-        if self.state == self._CLOSED_LOOP and self.watchdog_timeout and t - self._last_feed > self.watchdog_timeout:
+        if self.armed and self.watchdog_timeout and t - self._last_feed > self.watchdog_timeout:
             t_trip = max(self._last_feed + self.watchdog_timeout, self._t)
             self._lag(t_trip)
             self._disarm(t_trip, self._WATCHDOG, "watchdog")
@@ -266,10 +266,9 @@ class ODriveAxis:
             self._t = t
 
     def _torque_setpoint(self) -> float:
-        if not (self.state == self._CLOSED_LOOP and self.control_mode == self._TORQUE_CONTROL
-                and self.input_mode == self._PASSTHROUGH):  # fmt: skip
+        if not (self.armed and self.control_mode == self._TORQUE_CONTROL and self.input_mode == self._PASSTHROUGH):
             return 0.0
-        limit = self.current_limit * self.torque_constant
+        limit = self.torque_limit
         return min(max(self.input_torque, -limit), limit)
 
     def _disarm(self, t: float, error: int, event: str) -> None:

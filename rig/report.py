@@ -22,7 +22,7 @@ import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+from typing import BinaryIO, Literal
 
 import numpy as np
 from matplotlib.axes import Axes
@@ -43,10 +43,14 @@ PANELS_KEY, CONTROLLER_KEY = "wiprig panels", "wiprig controller"  # report.png 
 DEG = math.degrees(1.0)
 
 
+def _header(f: BinaryIO) -> list[str]:
+    return f.readline().decode().rstrip("\n").split(",")
+
+
 def _scan(path: Path) -> tuple[list[str], int]:
     """(header, number of complete rows): a last line cut short by a crash is not a row."""
     with open(path, "rb") as f:
-        header = f.readline().decode().rstrip("\n").split(",")
+        header = _header(f)
         rows = sum(chunk.count(b"\n") for chunk in iter(lambda: f.read(1 << 20), b""))
     return header, rows
 
@@ -252,7 +256,8 @@ COMMON_PANELS = ("tilt", "heading", "speed", "torque", "friction", "bus")
 def write_report(folder: Path, scenario: Scenario, metrics: Metrics | None) -> Path:
     """Draw `folder/report.png`; the status (and error) in its title come from `folder/summary.json`."""
     folder = Path(folder)
-    header, _ = _scan(folder / "plant.csv")
+    with open(folder / "plant.csv", "rb") as f:
+        header = _header(f)  # the columns to ask for (reduce_plant scans the rows)
     summary_path = folder / "summary.json"
     summary = json.loads(summary_path.read_text()) if summary_path.is_file() else {"status": "running"}
     law = (summary.get("controller") or {}).get("name") or scenario.controller.name.replace("-", "_")
