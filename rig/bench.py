@@ -11,6 +11,10 @@ versions, load average) is part of the record.
     B  peer         the same closed loop as C written the fmpy way: simulate_fmu + step_finished
     C  rig          the default scenario in lockstep over the virtual bus with the LQR node,
                     telemetry off
+    C0 floor        beside each C run, the plant stepped and read as the rig does, and C's own
+                    frames (by ID, size and period) sent, received and logged to BLF over two
+                    python-can virtual buses, with nothing else: what any rig on that bus must
+                    do (C/B cannot be better than C0/B)
     D  telemetry    C with Zenoh telemetry on in its default configuration (no subscriber)
     E  real time    the default scenario (telemetry as it says) paced to the wall clock at
                     1 kHz: lateness and overruns
@@ -25,6 +29,7 @@ The bench reports and exits 0; `--check` makes a missed target exit 1.
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import os
 import platform
@@ -44,12 +49,15 @@ from typing import Any
 from fmpy import extract, read_model_description, simulate_fmu
 from fmpy.fmi2 import FMU2Slave
 from fmpy.simulation import Recorder
+import can
 
 from controllers.lqr import Reference
 from controllers.on_truth import lqr_feedback
 
+from .bus import open_bus
+from .can_db import Frame, rig_database
 from .master import Lateness, sleep_until
-from .plant import INPUTS
+from .plant import INPUTS, Plant
 from .resources import fmu_path
 from .run import run_scenario
 from .scenario import Scenario, load_scenario
@@ -186,6 +194,46 @@ def rig_run(scenario: Scenario, must_stay_up: bool = True) -> dict[str, Any]:
     return {**result.summary, "call_wall_s": wall, "call_cpu_s": cpu}
 
 
+def bus_floor(scenario: Scenario, per_id: dict[str, dict[str, Any]]) -> tuple[float, int]:
+    """C0: simulated seconds per wall second, and frames moved, of the plant (set, step, read, as the rig calls it)
+    and the cyclic frames of a C run (`per_id` from its summary), each sent on its period by the
+    side that sends it (the controller's commands the other way), received, and logged to BLF
+    once, as the rig does. No device, codec, controller, record or metric: a floor."""
+    db, dt = rig_database(), scenario.rig.step
+    schedule: dict[bool, list[tuple[int, int, int]]] = {True: [], False: []}  # from the rig? -> (every, ID, DLC)
+    for key, entry in per_id.items():
+        if entry["period"]:
+            m = db.message_by_id(int(key, 16))
+            schedule["Controller" not in m.senders].append((round(entry["period"] / dt), m.frame_id, m.length))
+    config = scenario.bus.model_copy(update={"interface": "virtual", "channel": f"wiprig-bench-floor-{os.getpid()}"})
+    plant = Plant(instance_name="floor")
+    with tempfile.TemporaryDirectory(prefix="wiprig-bench-") as d, \
+            open_bus(config, simulated_time=True) as rig_bus, open_bus(config, simulated_time=True) as node_bus, \
+            can.Logger(str(Path(d) / "bus.blf")) as log:  # fmt: skip
+        plant.setup(scenario.plant.model_dump())
+        u = [0.0] * len(INPUTS)
+        n = round(scenario.rig.duration / dt)
+        frames = 0
+        wall0 = time.perf_counter()
+        for k in range(n):
+            t = k * dt
+            for sender, receiver, side in ((rig_bus, node_bus, True), (node_bus, rig_bus, False)):
+                for every, frame_id, length in schedule[side]:
+                    if k % every == 0:
+                        msg = Frame.of(t, frame_id, bytes(length))
+                        sender.send(msg)
+                        log(msg)
+                for _ in iter(lambda: receiver.recv(0.0), None):
+                    frames += 1
+            plant.set_inputs(u)
+            plant.step(dt)
+            plant.real_values()
+            plant.bool_values()
+        wall = time.perf_counter() - wall0
+    plant.close()
+    return n * dt / wall, frames
+
+
 def pacing_floor(seconds: float, step: float) -> dict[str, Any]:
     """E's floor: the real-time loop's pacing (absolute deadlines, sleep then spin) with no work
     in the step. Its lateness is the machine's and the OS's, which no step can beat: a figure
@@ -270,7 +318,7 @@ def run_bench(plan: Plan, log: Callable[[str], None] = lambda m: None) -> dict[s
     with_telemetry = load_scenario("default", ["rig.telemetry=true", f"rig.duration={plan.loop_s}"])
     telemetry_ok = True
     for i in range(plan.repeats):
-        log(f"repeat {i + 1}/{plan.repeats}: A bare plant, B fmpy peer, C rig, D rig + telemetry")
+        log(f"repeat {i + 1}/{plan.repeats}: A bare plant, B fmpy peer, C rig, C0 bus floor, D rig + telemetry")
         add("bare_steps_per_s", bare_plant(plan.bare_steps))
         b = peer(lockstep)
         c = rig_run(lockstep)
@@ -279,6 +327,11 @@ def run_bench(plan: Plan, log: Callable[[str], None] = lambda m: None) -> dict[s
         add("rig_call_wall_s", c["call_wall_s"])
         add("rig_call_cpu_s", c["call_cpu_s"])
         add("rig_vs_peer", c["real_time_factor"] / b)
+        c0, c0_frames = bus_floor(lockstep, c["metrics"]["bus"]["per_id"])
+        add("bus_floor_rtf", c0)
+        add("bus_floor_frames", c0_frames)
+        add("rig_frames", c["metrics"]["bus"]["frames"])
+        add("bus_floor_vs_peer", c0 / b)
         if telemetry_ok:
             try:
                 d = rig_run(with_telemetry)
@@ -313,7 +366,8 @@ def run_bench(plan: Plan, log: Callable[[str], None] = lambda m: None) -> dict[s
     notes.append("bus_load: lockstep frames follow simulated time, so each rate is run once")
 
     med = {k: statistics.median(v) for k, v in runs.items()}
-    for key in ("bare_steps_per_s", "peer_rtf", "rig_rtf", "rig_call_wall_s", "rig_call_cpu_s", "rig_vs_peer"):
+    for key in ("bare_steps_per_s", "peer_rtf", "rig_rtf", "rig_call_wall_s", "rig_call_cpu_s", "rig_vs_peer",
+                "bus_floor_rtf", "bus_floor_vs_peer", "bus_floor_frames", "rig_frames"):
         out[key] = med[key]
     out["rig_telemetry_rtf"] = med.get("rig_telemetry_rtf")
     out["telemetry_ratio"] = med.get("telemetry_ratio")
@@ -344,6 +398,8 @@ def targets(r: dict[str, Any]) -> list[dict[str, Any]]:
     tel = r["telemetry_ratio"]
     return [
         {"name": "C/B rig vs fmpy peer", "value": r["rig_vs_peer"], "target": ">= 1.0", "pass": r["rig_vs_peer"] >= 1.0},
+        {"name": "C0/B floor: plant + frames alone", "value": r["bus_floor_vs_peer"], "target": ">= 1.0",
+         "pass": r["bus_floor_vs_peer"] >= 1.0},
         {"name": "C rig real-time factor", "value": r["rig_rtf"], "target": ">= 20", "pass": r["rig_rtf"] >= 20.0},
         {"name": "D/C telemetry on vs off", "value": tel, "target": ">= 0.95", "pass": None if tel is None else tel >= 0.95},
         {"name": "E lateness p99 [us]", "value": rt["p99_us"], "target": "< 200", "pass": rt["p99_us"] < 200.0},
@@ -379,6 +435,8 @@ def table(r: dict[str, Any]) -> str:
              row("C rig, whole call [s]", "rig_call_wall_s", "{:.2f}"),
              row("C rig, whole call CPU [s]", "rig_call_cpu_s", "{:.2f}"),
              row("C/B", "rig_vs_peer", "{:.3f}"),
+             row("C0 floor [x real time]", "bus_floor_rtf", "{:.2f}"),
+             row("C0/B", "bus_floor_vs_peer", "{:.3f}"),
              row("D rig + telemetry [x real time]", "rig_telemetry_rtf", "{:.2f}"),
              row("D/C", "telemetry_ratio", "{:.3f}"),
              row("D samples published", "telemetry_samples", "{:.0f}"),

@@ -13,7 +13,7 @@ import pytest
 
 from rig.bench import QUICK, SWEEP_RATES
 
-RATES = ("bare_steps_per_s", "peer_rtf", "rig_rtf", "rig_vs_peer")
+RATES = ("bare_steps_per_s", "peer_rtf", "rig_rtf", "rig_vs_peer", "bus_floor_rtf", "bus_floor_vs_peer")
 
 
 @pytest.fixture(scope="module")
@@ -35,6 +35,13 @@ def test_rates_and_ratios_are_positive(bench):
     for key in RATES:
         s = bench["spread"][key]
         assert s["runs"] == QUICK.repeats and s["min"] <= s["median"] <= s["max"], (key, s)
+
+
+def test_the_floor_moves_the_rigs_cyclic_frames(bench):
+    """C0 is a floor of C because it carries C's own traffic: every cyclic frame C's run put on the
+    bus (all but the few event frames of arming, a handful per run), received at the other end."""
+    rig, floor = bench["rig_frames"], bench["bus_floor_frames"]
+    assert 0.99 * rig <= floor <= rig, (floor, rig)
 
 
 def test_telemetry_is_measured_or_skipped_with_a_reason(bench):
@@ -76,7 +83,7 @@ def test_machine_and_targets(bench):
     m = bench["machine"]
     assert m["cores"] >= 1 and m["python"].count(".") == 2 and m["fmpy"] and m["python_can"]
     names = [t["name"] for t in bench["targets"]]
-    assert len(names) == 9 and len(set(names)) == 9
+    assert len(names) == 10 and len(set(names)) == 10
     for t in bench["targets"]:
         assert t["pass"] in (True, False, None) and isinstance(t["target"], str)
         assert (t["pass"] is None) == (t["value"] is None), t
