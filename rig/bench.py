@@ -29,7 +29,6 @@ The bench reports and exits 0; `--check` makes a missed target exit 1.
 from __future__ import annotations
 
 import argparse
-import itertools
 import json
 import os
 import platform
@@ -46,10 +45,10 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
+import can
 from fmpy import extract, read_model_description, simulate_fmu
 from fmpy.fmi2 import FMU2Slave
 from fmpy.simulation import Recorder
-import can
 
 from controllers.lqr import Reference
 from controllers.on_truth import lqr_feedback
@@ -195,10 +194,10 @@ def rig_run(scenario: Scenario, must_stay_up: bool = True) -> dict[str, Any]:
 
 
 def bus_floor(scenario: Scenario, per_id: dict[str, dict[str, Any]]) -> tuple[float, int]:
-    """C0: simulated seconds per wall second, and frames moved, of the plant (set, step, read, as the rig calls it)
-    and the cyclic frames of a C run (`per_id` from its summary), each sent on its period by the
-    side that sends it (the controller's commands the other way), received, and logged to BLF
-    once, as the rig does. No device, codec, controller, record or metric: a floor."""
+    """C0: simulated seconds per wall second, and frames moved, of the plant (set, step, read, as
+    the rig calls it) and the cyclic frames of a C run (`per_id` from its summary), each sent on
+    its period by the side that sends it (the controller's commands the other way), received,
+    and logged to BLF once, as the rig does. No device, codec, controller, record or metric."""
     db, dt = rig_database(), scenario.rig.step
     schedule: dict[bool, list[tuple[int, int, int]]] = {True: [], False: []}  # from the rig? -> (every, ID, DLC)
     for key, entry in per_id.items():
@@ -206,8 +205,7 @@ def bus_floor(scenario: Scenario, per_id: dict[str, dict[str, Any]]) -> tuple[fl
             m = db.message_by_id(int(key, 16))
             schedule["Controller" not in m.senders].append((round(entry["period"] / dt), m.frame_id, m.length))
     config = scenario.bus.model_copy(update={"interface": "virtual", "channel": f"wiprig-bench-floor-{os.getpid()}"})
-    plant = Plant(instance_name="floor")
-    with tempfile.TemporaryDirectory(prefix="wiprig-bench-") as d, \
+    with tempfile.TemporaryDirectory(prefix="wiprig-bench-") as d, Plant(instance_name="floor") as plant, \
             open_bus(config, simulated_time=True) as rig_bus, open_bus(config, simulated_time=True) as node_bus, \
             can.Logger(str(Path(d) / "bus.blf")) as log:  # fmt: skip
         plant.setup(scenario.plant.model_dump())
@@ -230,7 +228,6 @@ def bus_floor(scenario: Scenario, per_id: dict[str, dict[str, Any]]) -> tuple[fl
             plant.real_values()
             plant.bool_values()
         wall = time.perf_counter() - wall0
-    plant.close()
     return n * dt / wall, frames
 
 
