@@ -5,7 +5,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 WIPRIG := $(VENV)/bin/wiprig
 FMU    := build/WheeledInvertedPendulum.fmu
-FMU_SOURCES := $(wildcard fmu/src/* fmu/include/*) fmu/variables.toml $(wildcard rig/fmu_*.py)
+FMU_SOURCES := $(wildcard fmu/src/* fmu/include/*) fmu/variables.toml $(addprefix rig/plant/,build.py header.py model_description.py variables.py)
 
 .PHONY: run test fmu clean
 

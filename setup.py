@@ -1,5 +1,5 @@
-"""Builds the plant FMUs (and ships the DBC files) inside the wheel, so an
-installed `rig` package always knows where its FMU is."""
+"""Builds the plant FMUs into the wheel (rig/plant/fmus/), so an installed `rig`
+package always knows where its FMU is. The DBC files are package data of `can_dbc`."""
 
 import shutil
 import sys
@@ -17,15 +17,11 @@ class BuildWithFMU(build_py):
         if self.editable_mode:  # an editable install uses build/ and can_dbc/ in the checkout
             return
         sys.path.insert(0, str(ROOT))
-        from rig.fmu_build import build_fmus
+        from rig.plant.build import build_fmus
 
-        package = Path(self.build_lib) / "rig"
+        package = Path(self.build_lib) / "rig" / "plant"
         for fmu in build_fmus(package / "fmus").values():
             print(f"built {fmu}")
-        for f in (ROOT / "can_dbc").rglob("*.dbc"):  # with protected/, the E2E profile
-            target = package / "can_dbc" / f.relative_to(ROOT / "can_dbc")
-            target.parent.mkdir(parents=True, exist_ok=True)
-            shutil.copy(f, target)
         shutil.copy(ROOT / "fmu" / "variables.toml", package / "variables.toml")
 
 

@@ -3,20 +3,36 @@
 The node reads the scenario for what a robot's software would know (its own
 parameters, the references, the IMU rate) and then talks only CAN. It runs
 until SIGINT/SIGTERM or `--duration` wall-clock seconds.
+
+It never imports the rig: a scenario name, or a file with `--set` overrides, is
+resolved by the rig's own command (`wiprig scenario NAME --json`, run as a
+child process); where no rig is installed (the robot's computer), `--scenario`
+is a resolved scenario file, such as a run record's `scenario.toml`.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import signal
+import subprocess
 import sys
 import threading
+import tomllib
+from pathlib import Path
+from typing import Any
 
-from rig.bus import BusOpenError, open_bus
-from rig.scenario import ScenarioError, load_scenario
-from rig.telemetry import DEFAULT_LISTEN, NullTelemetry, Telemetry, TelemetryConfig
+from can_dbc.bus import open_bus
+from can_dbc.errors import WiprigError
+from controllers.config import NodeConfig, build_node
+from controllers.laws import LAWS
 
-from .registry import LAWS, node_from_scenario
+DEFAULT_CONNECT = "tcp/127.0.0.1:7447"  # the rig's default Zenoh endpoint
+
+
+class _BusSettings:
+    def __init__(self, interface: str, channel: str, bitrate: int) -> None:
+        self.interface, self.channel, self.bitrate = interface, channel, bitrate
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -29,40 +45,63 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--duration", type=float, default=None, help="stop after this many wall-clock seconds")
     p.add_argument("--stale-timeout", type=float, default=None, metavar="S",
                    help="safe state after S s without an IMU sample (default: 3 sample periods; "
-                        "a lockstep rig slower than real time needs more)")
+                        "a lockstep rig slower than real time needs more)")  # fmt: skip
     p.add_argument("--rig-id", default=None, help="publish internals on wiprig/<rig-id>/controller/<name> over Zenoh")
     p.add_argument("--zenoh-connect", action="append", metavar="ENDPOINT", help="the rig's (or a router's) Zenoh endpoint")
     args = p.parse_args(argv)
-    overrides = list(args.set)
-    if args.interface:
-        overrides.append(f"bus.interface={args.interface!r}")
-    if args.channel:
-        overrides.append(f"bus.channel={args.channel!r}")
     try:
-        scenario = load_scenario(args.scenario, overrides)
-        bus = open_bus(scenario.bus)
-    except (ScenarioError, BusOpenError) as e:
+        doc = resolved_scenario(args.scenario, args.set)
+        config = NodeConfig.from_scenario(doc, args.controller)
+        bus_table = doc["bus"]
+        settings = _BusSettings(args.interface or bus_table["interface"], args.channel or bus_table["channel"],
+                                bus_table["bitrate"])  # fmt: skip
+        bus = open_bus(settings)
+        telemetry = None
+        if args.rig_id:  # a peer that listens nowhere: it joins the rig's session or a router
+            from controllers.telemetry import NodeTelemetry
+
+            telemetry = NodeTelemetry(args.rig_id, args.zenoh_connect or [DEFAULT_CONNECT])
+    except WiprigError as e:
         print(f"controllers: {e}", file=sys.stderr)
-        return 2
+        return e.exit_code
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     if args.duration is not None:
         threading.Timer(args.duration, stop.set).start()
-    telemetry = NullTelemetry()
-    if args.rig_id:  # a peer that listens nowhere: it joins the rig's session or a router
-        cfg = TelemetryConfig(listen=[], connect=args.zenoh_connect or list(DEFAULT_LISTEN))
-        telemetry = Telemetry.open(cfg, args.rig_id, role="node")
-    with bus, telemetry:
-        node = node_from_scenario(scenario, bus, args.controller, telemetry=telemetry)
-        bus.set_filters(node.filters())
-        if args.stale_timeout is not None:
-            node.stale_timeout = args.stale_timeout
-        print(f"controller {node.law.name} on {scenario.bus.interface}:{scenario.bus.channel}", flush=True)
-        node.run(stop)
-    for t, name, details in node.events:
-        print(f"{t:10.3f} {name} {details}")
+    try:
+        with bus:
+            node = build_node(config, bus, telemetry)
+            bus.set_filters(node.filters())
+            if args.stale_timeout is not None:
+                node.stale_timeout = args.stale_timeout
+            print(f"controller {node.law.name} on {settings.interface}:{settings.channel}", flush=True)
+            node.run(stop)
+    finally:
+        if telemetry is not None:
+            telemetry.close()
     return 0
+
+
+def resolved_scenario(scenario: str, overrides: list[str]) -> dict[str, Any]:
+    """The scenario document with every value explicit: from the rig's `wiprig scenario` where
+    the rig is installed, else read from `scenario` as a resolved file."""
+    cmd = [sys.executable, "-m", "rig.cli", "scenario", scenario, "--json", *(a for o in overrides for a in ("--set", o))]
+    try:
+        out = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    except OSError as e:
+        raise WiprigError(f"cannot run the rig to resolve scenario {scenario!r}: {e}") from e
+    if out.returncode == 0:
+        return json.loads(out.stdout)
+    if "No module named rig" not in out.stderr:
+        raise WiprigError(out.stderr.strip().splitlines()[-1] if out.stderr.strip() else f"scenario {scenario!r}: refused")
+    path = Path(scenario)
+    if overrides or not path.is_file():
+        raise WiprigError(f"scenario {scenario!r}: no rig installed here to resolve it; give a resolved scenario file")
+    try:
+        return tomllib.loads(path.read_text())
+    except (OSError, tomllib.TOMLDecodeError) as e:
+        raise WiprigError(f"scenario file {path}: {e}") from None
 
 
 if __name__ == "__main__":

@@ -21,20 +21,14 @@ from typing import Any, Protocol
 import can
 import numpy as np
 
-from rig.can_db import Frame, RigDatabase, rig_database
-
-from .estimator import ImuSample, StateEstimator, WheelEncoder
-from .lqr import Reference
+from can_dbc.codec import Frame, RigDatabase, rig_database
+from controllers.estimator import ImuSample, StateEstimator, WheelEncoder
+from controllers.laws import ControlLaw
+from controllers.reference import Reference
 
 AXES = {"left": 8, "right": 9}
 REARM_INTERVAL = 0.1  # s between re-arm attempts of a drive that dropped out
 INTERNALS_PERIOD = 0.02  # s of sample time between published controller internals
-
-
-class ControlLaw(Protocol):
-    name: str
-
-    def control(self, x: np.ndarray, ref: Reference) -> tuple[float, float]: ...
 
 
 class ControllerNode:
@@ -55,7 +49,7 @@ class ControllerNode:
         telemetry: Any = None,
         db: RigDatabase | None = None,
     ) -> None:
-        """`telemetry` (rig.telemetry.Telemetry or NullTelemetry) receives the law's internals."""
+        """`telemetry` (rig.telemetry.publisher.Telemetry or NullTelemetry) receives the law's internals."""
         self.law = law
         self.bus = bus
         self.reference = reference

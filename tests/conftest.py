@@ -6,8 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from rig.fmu_build import build_fmus
-from rig.resources import fmu_path
+from rig.plant.build import build_fmus
+from rig.plant.resources import fmu_path
 
 
 @pytest.fixture(scope="session")

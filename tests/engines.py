@@ -198,7 +198,11 @@ def simulate_libcosim(
 
     def body() -> np.ndarray:
         from libcosimpy import CosimLogging
-        from libcosimpy._internal import get_last_error_message, libcosimc, wrap_function
+        from libcosimpy._internal import (
+            get_last_error_message,
+            libcosimc,
+            wrap_function,
+        )
         from libcosimpy.CosimEnums import CosimVariableType
         from libcosimpy.CosimExecution import CosimExecution
         from libcosimpy.CosimManipulator import CosimManipulator

@@ -7,8 +7,8 @@ the FMU computes; an external solver (fmpy's CVODE) integrates it here too.
 from __future__ import annotations
 
 import shutil
-from ctypes import POINTER, c_double
 from collections.abc import Callable, Mapping
+from ctypes import POINTER, c_double
 from pathlib import Path
 
 import numpy as np

@@ -19,8 +19,8 @@ import can
 import cantools
 import pytest
 
-from rig.can_db import Codec, Frame, RigDatabase, load_database, rig_database
-from rig.resources import dbc_dir
+from can_dbc import DBC_DIR
+from can_dbc.codec import Codec, Frame, RigDatabase, load_database, rig_database
 
 ODRIVE_NODES = {"ODrive_L": 8, "ODrive_R": 9}
 CANSIMPLE = {  # command: (cmd_id, DLC, sent by the drive, cycle time ms or None)
@@ -56,12 +56,12 @@ INPUT_MODES = {"INACTIVE": 0, "PASSTHROUGH": 1}
 
 @pytest.fixture(scope="module")
 def odrive_db() -> cantools.database.can.Database:
-    return cantools.database.load_file(dbc_dir() / "odrive_cansimple.dbc", strict=True)
+    return cantools.database.load_file(DBC_DIR / "odrive_cansimple.dbc", strict=True)
 
 
 @pytest.fixture(scope="module")
 def xsens_db() -> cantools.database.can.Database:
-    return cantools.database.load_file(dbc_dir() / "xsens_mti.dbc", strict=True)
+    return cantools.database.load_file(DBC_DIR / "xsens_mti.dbc", strict=True)
 
 
 def test_the_files_define_the_rigs_nodes(odrive_db, xsens_db) -> None:
@@ -150,7 +150,7 @@ def test_rig_database_indexes_both_files_and_rejects_clashes(odrive_db, xsens_db
 
 
 def test_cantools_dump_shows_every_file(tmp_path) -> None:
-    for f in sorted(dbc_dir().glob("*.dbc")):
+    for f in sorted(DBC_DIR.glob("*.dbc")):
         out = subprocess.run([sys.executable, "-m", "cantools", "dump", str(f)], capture_output=True, text=True, check=True)
         db = cantools.database.load_file(f)
         for m in db.messages:
@@ -203,7 +203,7 @@ def test_fast_codec_saturates_instead_of_wrapping() -> None:
 
 
 def test_fast_codec_refuses_layouts_it_cannot_compile(tmp_path) -> None:
-    dbc = (dbc_dir() / "xsens_mti.dbc").read_text().replace("SG_ GyrY : 23|16@0-", "SG_ GyrY : 19|12@0-")
+    dbc = (DBC_DIR / "xsens_mti.dbc").read_text().replace("SG_ GyrY : 23|16@0-", "SG_ GyrY : 19|12@0-")
     (tmp_path / "odd.dbc").write_text(dbc)
     with pytest.raises(NotImplementedError, match="RateOfTurn.GyrY"):
         load_database(tmp_path)

@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rig.compare import FIGURES, compare, register, settling_time, with_controller
 from rig.scenario import SCENARIOS, load_scenario
+from rig.tools.compare import FIGURES, compare, register, settling_time, with_controller
 
 
 def test_a_quick_compare_writes_a_row_per_run_and_the_figure(tmp_path: Path) -> None:

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 from fmpy import simulate_fmu
-from fmpy.cross_check.validate_vendor_repo import validate_test_fmu
 from fmpy.cross_check import validate_result
+from fmpy.cross_check.validate_vendor_repo import validate_test_fmu
 from fmpy.util import read_csv
 
-from rig.cross_check import STOP_TIME, write_cross_check
+from rig.plant.cross_check import STOP_TIME, write_cross_check
 
 
 def test_cross_check_folder_is_valid_and_its_references_agree(plant_fmu2, tmp_path):

@@ -13,10 +13,20 @@ import math
 import numpy as np
 import pytest
 
-from controllers.dao import Dao, LeanPlan, Model, PitchEstimator, bang_bang, hermite, hinf_riccati, rest_state, riccati_residual
-from controllers.linear_model import linearise
-from controllers.lqr import Reference
-from rig.plant import Plant
+from controllers.laws.dao import (
+    Dao,
+    LeanPlan,
+    Model,
+    PitchEstimator,
+    bang_bang,
+    hermite,
+    hinf_riccati,
+    rest_state,
+    riccati_residual,
+)
+from controllers.laws.linear_model import linearise
+from controllers.reference import Reference
+from rig.plant.fmu import Plant
 
 # Table III (readings): J_theta = 1.5 is the whole yaw inertia, so the chassis gets what the wheels leave
 DAO = {

@@ -9,8 +9,8 @@ import can
 import cantools
 import pytest
 
-from rig.can_db import rig_database
-from rig.e2e import (
+from can_dbc.codec import rig_database
+from can_dbc.protected import (
     COMMA_BODY,
     SAE_J1850,
     Disturbance,

@@ -15,15 +15,21 @@ import can
 import numpy as np
 import pytest
 from can.io import blf
-
-from rig.cli import with_faults
-from rig.fault_matrix import fault_set
-from rig.faults import CAN_ERR_BUSOFF, CAN_ERR_CRTL, CAN_ERR_PROT, CAN_ERR_RESTARTED, format_fault
-from rig.run import RunResult, run_scenario
-from rig.scenario import Scenario, load_scenario
-from rig.telemetry import TelemetryConfig
+from rig.scenario import with_faults
 from test_rig import decode_log, read_plant
 from test_rig_telemetry import collect, plain_session
+
+from rig.faults.catalogue import (
+    CAN_ERR_BUSOFF,
+    CAN_ERR_CRTL,
+    CAN_ERR_PROT,
+    CAN_ERR_RESTARTED,
+    format_fault,
+)
+from rig.faults.matrix import fault_set
+from rig.loop.run import RunResult, run_scenario
+from rig.scenario import Scenario, load_scenario
+from rig.telemetry.publisher import TelemetryConfig
 
 IDLE, CLOSED_LOOP = 1, 8
 BASE_PORT = 27547  # away from the other telemetry tests' ports

@@ -7,11 +7,17 @@ import math
 from pathlib import Path
 
 import pytest
-
 from rig.cli import main
-from rig.compare import CONTROLLERS
-from rig.fault_matrix import BASELINE, fault_matrix, fault_set, register, worst_degradation
-from rig.faults import KINDS, FaultError, format_fault, parse_fault
+
+from rig.faults.catalogue import KINDS, FaultError, format_fault, parse_fault
+from rig.faults.matrix import (
+    BASELINE,
+    fault_matrix,
+    fault_set,
+    register,
+    worst_degradation,
+)
+from rig.tools.compare import CONTROLLERS
 
 
 def table(path: Path) -> dict[str, dict[str, str]]:

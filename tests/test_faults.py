@@ -19,8 +19,11 @@ import cantools
 import numpy as np
 import pytest
 
+from can_dbc import DBC_DIR
 from controllers.node import ControllerNode
-from rig.faults import (
+from rig.devices.odrive import ODriveAxis
+from rig.devices.xsens import XsensMTi
+from rig.faults.catalogue import (
     CAN_ERR_BUSOFF,
     CAN_ERR_CRTL_ACTIVE,
     CAN_ERR_PROT,
@@ -32,14 +35,11 @@ from rig.faults import (
     format_fault,
     parse_fault,
 )
-from rig.metrics import Metrics, frame_bits
-from rig.odrive import ODriveAxis
-from rig.plant import Plant
-from rig.resources import dbc_dir
-from rig.xsens import XsensMTi
+from rig.plant.fmu import Plant
+from rig.record.metrics import Metrics, frame_bits
 
 DB = cantools.database.Database()
-for _f in sorted(dbc_dir().glob("*.dbc")):
+for _f in sorted(DBC_DIR.glob("*.dbc")):
     DB.add_dbc_file(_f)
 ID = {m.name: m.frame_id for m in DB.messages}
 ENC_L, ENC_R = ID["Axis8_Get_Encoder_Estimates"], ID["Axis9_Get_Encoder_Estimates"]

@@ -13,7 +13,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from engines import (
     PLANT_N_STEPS,
     PLANT_OUTPUTS,

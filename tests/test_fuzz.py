@@ -24,10 +24,10 @@ import tomli_w
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from controllers.registry import node_from_scenario
-from rig.can_db import rig_database
-from rig.e2e import protected_database
-from rig.faults import FaultError, format_fault, parse_fault
+from can_dbc.codec import rig_database
+from can_dbc.protected import protected_database
+from rig.faults.catalogue import FaultError, format_fault, parse_fault
+from rig.loop.run import controller_node
 from rig.scenario import PlantParameters, Scenario, ScenarioError, load_scenario
 
 FAST = settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -80,7 +80,7 @@ def frames() -> st.SearchStrategy[can.Message]:
 @given(st.lists(frames(), max_size=40))
 def test_the_controller_node_takes_any_frame(msgs):
     with can.Bus(interface="virtual", channel=f"fuzz-{uuid.uuid4()}") as bus:
-        node = node_from_scenario(SCENARIO, bus)
+        node = controller_node(SCENARIO, bus)
         node.start(0.0)
         for k, msg in enumerate(msgs):
             node.handle(msg, 0.001 * k)
@@ -90,7 +90,7 @@ def test_the_controller_node_takes_any_frame(msgs):
 def test_a_frame_with_fewer_bytes_than_its_dlc_is_counted_not_decoded():
     """A python-can Message whose DLC field exceeds its data (no real bus delivers one)."""
     with can.Bus(interface="virtual", channel=f"fuzz-{uuid.uuid4()}") as bus:
-        node = node_from_scenario(SCENARIO, bus)
+        node = controller_node(SCENARIO, bus)
         encoder = rig_database().message("Axis8_Get_Encoder_Estimates").frame_id  # an 8-byte message
         node.handle(can.Message(arbitration_id=encoder, is_extended_id=False, dlc=8, data=b"\x01"), 0.0)
         assert node.counters["bad_dlc:Axis8_Get_Encoder_Estimates"] == 1

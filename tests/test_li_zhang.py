@@ -38,7 +38,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from controllers.li_zhang import (
+from controllers.laws.li_zhang import (
     AT_200HZ,
     FrictionGovernor,
     LiZhang,
@@ -46,12 +46,12 @@ from controllers.li_zhang import (
     inverse_square,
     ln_cosh,
 )
-from controllers.lqr import Reference
-from rig.plant import Plant
-from rig.scenario import Drives
+from controllers.reference import Reference
+from rig.plant.fmu import Plant
+from rig.scenario.tables import DrivesTable
 from tests.fmu_me import ModelExchange
 
-TORQUE_LIMIT = Drives().current_limit * Drives().torque_constant  # the rig's drives: 20 N m
+TORQUE_LIMIT = DrivesTable().current_limit * DrivesTable().torque_constant  # the rig's drives: 20 N m
 PAPER_START = {"theta_0": 0.2, "alpha_0": math.pi / 180, "v_0": 0.1}
 C0 = np.array([1.0, 1.0, 10.0, 20.0, 10.0, 10.0])
 NOISY = (2, 3, 4, 5)  # alpha, alpha_dot, theta, omega in x

@@ -15,10 +15,10 @@ import cantools
 import numpy as np
 import pytest
 
-from rig.odrive import ODriveAxis
-from rig.resources import dbc_dir
+from can_dbc import DBC_DIR
+from rig.devices.odrive import ODriveAxis
 
-DBC = cantools.database.load_file(dbc_dir() / "odrive_cansimple.dbc")
+DBC = cantools.database.load_file(DBC_DIR / "odrive_cansimple.dbc")
 WATCHDOG_TIMER_EXPIRED, ESTOP_REQUESTED, MISSING_INPUT = 0x01000000, 0x02000000, 0x40
 IDLE, CLOSED_LOOP_CONTROL = 1, 8
 TORQUE_CONTROL, PASSTHROUGH = 1, 1

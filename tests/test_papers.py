@@ -1,4 +1,4 @@
-"""The two papers' simulations on the rig over CAN: rig/scenarios/li-zhang-2010*.toml and dao-2019*.toml.
+"""The two papers' simulations on the rig over CAN: rig/scenario/library/li-zhang-2010*.toml and dao-2019*.toml.
 
 Every run here is a full rig run (plant FMU, emulated IMU and drives, the controller node on
 the in-process virtual CAN bus), checked from its record (plant.csv, controller.csv,
@@ -14,7 +14,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rig.report import (
+from rig.loop.run import run_scenario
+from rig.record.report import (
     COMMON_PANELS,
     CONTROLLER_PANELS,
     PANEL_HEIGHT,
@@ -23,7 +24,6 @@ from rig.report import (
     references,
     report_panels,
 )
-from rig.run import run_scenario
 from rig.scenario import Scenario, load_scenario
 
 PLANT = ("time", "alpha", "theta", "v", "phi_L", "phi_R", "tau_L", "tau_R", "fallen")
@@ -33,7 +33,7 @@ LZ_C0 = np.array([1.0, 1.0, 10.0, 20.0, 10.0, 10.0])  # the paper's c(0), as in 
 # (35) poles and the weight C of the x-alpha design change. FAST: both (35) poles at -8 rad/s and
 # C = diag(0.1, 0.1, 3, 2), the fastest of a sweep (poles 3-11 rad/s, C_x 1.2-10, C_x' 0.1-3);
 # ROBUST: tests/test_dao.py's retune for the mismatch cases (C = diag(0.1, 0.1, 1.2, 1)).
-# PLANNED: this project's retune that rig/scenarios/dao-2019-physical.toml ships (with its LeanPlan):
+# PLANNED: this project's retune that rig/scenario/library/dao-2019-physical.toml ships (with its LeanPlan):
 # FAST's poles and a stiffer C = diag(0.1, 0.1, 30, 10), affordable once the plan carries the lean
 # and leaves the loop only the tracking error (without a plan, C_x = 10 falls). TABLE_V: the paper's
 # Table V values as read, pinned as the comparison (both scenarios ship this project's retunes).

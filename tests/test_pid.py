@@ -8,10 +8,10 @@ import math
 import numpy as np
 import pytest
 
-from controllers.linear_model import DEFAULTS, linearise
-from controllers.lqr import Reference
-from controllers.pid import CascadedPID
-from rig.plant import Plant
+from controllers.laws.linear_model import DEFAULTS, linearise
+from controllers.laws.pid import CascadedPID
+from controllers.reference import Reference
+from rig.plant.fmu import Plant
 
 FEEDBACK = ("phi_L", "phi_R", "alpha", "v", "alpha_dot", "theta", "omega")
 

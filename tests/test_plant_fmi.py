@@ -13,9 +13,9 @@ from fmpy import extract, read_model_description, simulate_fmu
 from fmpy.fmi2 import FMU2Slave
 from fmpy.validation import validate_fmu
 
-from controllers.lqr import Reference
-from rig.plant import Plant, PlantError
-from controllers.on_truth import FEEDBACK_OUTPUTS, lqr_feedback
+from controllers.laws.on_truth import FEEDBACK_OUTPUTS, lqr_feedback
+from controllers.reference import Reference
+from rig.plant.fmu import Plant, PlantError
 from tests.fmu_me import STATES, ModelExchange, simulate_me_sampled
 
 

@@ -12,11 +12,11 @@ import math
 import numpy as np
 import pytest
 
-from controllers.linear_model import STATE as LIN_STATE
-from controllers.linear_model import linearise
-from controllers.lqr import Reference
-from rig.plant import Plant
-from controllers.on_truth import lqr_feedback
+from controllers.laws.linear_model import STATE as LIN_STATE
+from controllers.laws.linear_model import linearise
+from controllers.laws.on_truth import lqr_feedback
+from controllers.reference import Reference
+from rig.plant.fmu import Plant
 from tests.fmu_me import STATES, ModelExchange
 
 INPUTS = ("tau_L", "tau_R", "F_dist_L", "F_dist_R", "tau_dist_pitch", "F_dist_lat")

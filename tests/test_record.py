@@ -12,9 +12,15 @@ import can
 import numpy as np
 import pytest
 
-from rig.metrics import Metrics, frame_bits
-from rig.record import RunRecord, run_folder
-from rig.report import DERIVED, envelope, read_plant_csv, reduce_plant, write_report
+from rig.record.metrics import Metrics, frame_bits
+from rig.record.report import (
+    DERIVED,
+    envelope,
+    read_plant_csv,
+    reduce_plant,
+    write_report,
+)
+from rig.record.writer import RunRecord, run_folder
 from rig.scenario import Scenario, load_scenario, model_info
 
 COLUMNS = [v.name for v in model_info().variables if v.kind == "input"] + [

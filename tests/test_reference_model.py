@@ -16,10 +16,9 @@ from collections.abc import Callable, Mapping
 
 import numpy as np
 import pytest
+import reference_model as rm
 import sympy as sp
 from scipy.integrate import solve_ivp
-
-import reference_model as rm
 
 Params = dict[str, float | bool]
 State = dict[str, float]

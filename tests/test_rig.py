@@ -18,12 +18,12 @@ import cantools
 import numpy as np
 import pytest
 
-from rig.bus import open_bus
-from rig.master import Rig
-from rig.metrics import Metrics
-from rig.record import RunRecord
-from rig.resources import dbc_dir
-from rig.run import run_scenario
+from can_dbc import DBC_DIR
+from can_dbc.bus import open_bus
+from rig.loop.master import Master
+from rig.loop.run import run_scenario
+from rig.record.metrics import Metrics
+from rig.record.writer import RunRecord
 from rig.scenario import load_scenario
 
 TAU = 2 * math.pi
@@ -37,7 +37,7 @@ def read_plant(folder: Path) -> dict[str, np.ndarray]:
 def decode_log(folder: Path) -> tuple[cantools.database.Database, list[tuple[float, str, dict]]]:
     """The bus log decoded with cantools and the project's DBC files, nothing of the rig's own."""
     db = cantools.database.Database()
-    for f in sorted(dbc_dir().glob("*.dbc")):
+    for f in sorted(DBC_DIR.glob("*.dbc")):
         db.add_dbc_file(f)
     frames = []
     for msg in can.BLFReader(str(folder / "bus.blf")):
@@ -148,7 +148,7 @@ def external_node(bus: can.BusABC, stop: threading.Event, arm: bool, torque: flo
     """A stand-in device under test on the bus: answers every IMU sample with torque commands,
     optionally without arming first, optionally with malformed frames mixed in."""
     db = cantools.database.Database()
-    for f in sorted(dbc_dir().glob("*.dbc")):
+    for f in sorted(DBC_DIR.glob("*.dbc")):
         db.add_dbc_file(f)
     msg = db.get_message_by_name
     accel = msg("Acceleration").frame_id
@@ -242,13 +242,13 @@ def test_a_bus_that_disappears_ends_the_run_with_a_complete_record(tmp_path, pla
     s = load_scenario("default", ["rig.duration=600", "rig.telemetry=false"])
     rig_bus = open_bus(s.bus, simulated_time=True)
     node_bus = open_bus(s.bus, simulated_time=True)
-    from controllers.registry import node_from_scenario
+    from rig.loop.run import controller_node
 
     metrics = Metrics(bitrate=s.bus.bitrate)
-    rig = Rig(s, rig_bus, metrics, node=node_from_scenario(s, node_bus))
+    rig = Master(s, rig_bus, metrics, node=controller_node(s, node_bus))
     record = RunRecord(tmp_path / "gone", s, rig.columns, metrics=metrics)
     threading.Timer(0.3, rig_bus.shutdown).start()
-    from rig.master import BusLost
+    from rig.loop.master import BusLost
 
     with pytest.raises(BusLost, match="CAN bus failed"):
         rig.run(record)

@@ -29,7 +29,7 @@ import pytest
 
 jsonschema = pytest.importorskip("jsonschema")
 
-from rig.telemetry import (
+from rig.telemetry.publisher import (
     NullTelemetry,
     Telemetry,
     TelemetryConfig,
@@ -52,7 +52,7 @@ ENV = {**os.environ, "PYTHONPATH": str(ROOT), "RUST_LOG": os.environ.get("RUST_L
 PUBLISHER = textwrap.dedent(
     r"""
     import json, math, statistics, sys, time
-    from rig.telemetry import Telemetry, TelemetryConfig
+    from rig.telemetry.publisher import Telemetry, TelemetryConfig
 
     a = json.loads(sys.argv[1])
     tel = Telemetry.open(TelemetryConfig(**a["cfg"]), a["rig"], a["scenario"])
@@ -572,7 +572,7 @@ def test_port_taken_picks_the_next_free_one() -> None:
 NODE = textwrap.dedent(
     r"""
     import json, sys, time
-    from rig.telemetry import Telemetry, TelemetryConfig
+    from rig.telemetry.publisher import Telemetry, TelemetryConfig
 
     a = json.loads(sys.argv[1])
     tel = Telemetry.open(TelemetryConfig(listen=[a["listen"]], connect=[a["connect"]]), a["rig"], role="node")
@@ -625,7 +625,7 @@ class _Rig:
 
 
 def _cli(*args: str, timeout: float = 60) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "rig.telemetry_cli", *args], cwd=ROOT, env=ENV, text=True,
+    return subprocess.run([sys.executable, "-m", "rig.telemetry.watch", *args], cwd=ROOT, env=ENV, text=True,
                           capture_output=True, timeout=timeout, check=False)  # fmt: skip
 
 
@@ -672,7 +672,7 @@ def test_cli_once_query_record_and_a_node(tmp_path: Path, schemas: dict[str, Any
         finally:
             _stop(node)
 
-        end = subprocess.Popen([sys.executable, "-m", "rig.telemetry_cli", "--connect", ep, "--record",
+        end = subprocess.Popen([sys.executable, "-m", "rig.telemetry.watch", "--connect", ep, "--record",
                                 str(tmp_path / "end.csv"), "--exit-on-end", "--refresh", "2"], cwd=ROOT, env=ENV,
                                text=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE)  # fmt: skip
         time.sleep(3)
@@ -711,7 +711,7 @@ def test_close_sends_run_end_once() -> None:
 def test_register_adds_the_subcommand() -> None:
     import argparse
 
-    from rig.telemetry_cli import register, run
+    from rig.telemetry.watch import register, run
 
     p = argparse.ArgumentParser(prog="wiprig")
     register(p.add_subparsers(dest="command", required=True))

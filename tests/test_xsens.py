@@ -8,10 +8,10 @@ import cantools
 import numpy as np
 import pytest
 
-from rig.resources import dbc_dir
-from rig.xsens import XsensMTi
+from can_dbc import DBC_DIR
+from rig.devices.xsens import XsensMTi
 
-DBC = cantools.database.load_file(dbc_dir() / "xsens_mti.dbc")
+DBC = cantools.database.load_file(DBC_DIR / "xsens_mti.dbc")
 LSB = {"Roll": 2**-7, "Pitch": 2**-7, "Yaw": 2**-7, "GyrX": 2**-9, "GyrY": 2**-9, "GyrZ": 2**-9,
        "AccX": 2**-8, "AccY": 2**-8, "AccZ": 2**-8, "Q": 2**-15}
 GYRO, ACCEL = [0.1, -0.4, 0.25], [0.3, -0.2, 9.7]

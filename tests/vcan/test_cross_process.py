@@ -16,11 +16,11 @@ import can
 import cantools
 import pytest
 
-from rig.bus import open_bus
-from rig.pytest_plugin import start_controller
-from rig.resources import dbc_dir
-from rig.run import run_scenario
+from can_dbc import DBC_DIR
+from can_dbc.bus import open_bus
+from rig.loop.run import run_scenario
 from rig.scenario import load_scenario
+from rig.testing.plugin import start_controller
 
 pytestmark = pytest.mark.vcan
 
@@ -96,7 +96,7 @@ def test_rig_and_controller_in_separate_processes_over_vcan0(controller, tmp_pat
 
 def test_socketcan_filters_rtr_error_frames_and_an_interface_down_episode(tmp_path):
     db = cantools.database.Database()
-    for f in sorted(dbc_dir().glob("*.dbc")):
+    for f in sorted(DBC_DIR.glob("*.dbc")):
         db.add_dbc_file(f)
     s = load_scenario("default", [*VCAN, "rig.duration=4"])
     encoder = db.get_message_by_name("Axis8_Get_Encoder_Estimates").frame_id

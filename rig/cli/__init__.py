@@ -1,0 +1,39 @@
+"""`wiprig`: the command line mirrors the library, one subcommand per job.
+
+Each subcommand is a module of this package with a `register(subparsers)`
+function (`COMMANDS` lists them, in the order `wiprig --help` shows them);
+the helpers they share (scenario, bus and telemetry options) are in
+`rig.cli.options`. Errors are caught once, here: every `WiprigError` is a
+one-line message and its exit status, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from rig.errors import WiprigError
+
+COMMANDS = ("build_fmu", "run", "scenario", "telemetry", "bench", "compare", "fault_matrix", "cross_check")
+"""The subcommand modules of this package (`rig.cli.<name>`), in `--help` order."""
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="wiprig", description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="command", required=True)
+    for name in COMMANDS:
+        importlib.import_module(f"rig.cli.{name}").register(sub)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except WiprigError as e:
+        print(f"wiprig {args.command}: {e}", file=sys.stderr)
+        return e.exit_code
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130

@@ -1,0 +1,33 @@
+"""`wiprig bench`: the rig's speed beside plain fmpy, side by side in one run (rig.tools.bench)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from dataclasses import replace
+
+from rig.tools import bench
+from rig.tools.bench import FULL, QUICK, missed, run_bench, table
+
+
+def _cli(args: argparse.Namespace) -> int:
+    plan = QUICK if args.quick else FULL
+    if args.repeats is not None:
+        plan = replace(plan, repeats=args.repeats)
+    if args.scale_repeats is not None:
+        plan = replace(plan, scale_repeats=args.scale_repeats)
+    result = run_bench(plan, log=lambda m: print(m, file=sys.stderr, flush=True))
+    print(json.dumps(result, indent=2) if args.json else table(result))
+    return 1 if args.check and missed(result) else 0
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser("bench", help="measure the rig's speed beside plain fmpy: a table, or --json",
+                              description=bench.__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
+    p.add_argument("--quick", action="store_true", help="3 repeats and short runs (for tests)")
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
+    p.add_argument("--check", action="store_true", help="exit 1 if a target is missed")
+    p.add_argument("--repeats", type=int, help="repeats of A to E (default 5, --quick 3)")
+    p.add_argument("--scale-repeats", type=int, help="repeats of each F run (default 1)")
+    p.set_defaults(func=_cli)

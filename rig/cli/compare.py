@@ -1,0 +1,29 @@
+"""`wiprig compare`: every controller on the same scenarios; a Markdown table and a plot (rig.tools.compare)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from controllers.laws import LAWS
+from rig.tools.compare import SCENARIOS, compare
+
+
+def _run(args: argparse.Namespace) -> int:
+    scores = compare(args.scenarios, args.controllers, args.out, args.duration, progress=not args.quiet)
+    print((args.out / "compare.md").read_text())
+    print(f"table: {args.out / 'compare.md'}, figure: {args.out / 'compare.png'}, records: {args.out / 'runs'}")
+    return 0 if scores else 1
+
+
+def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    c = subparsers.add_parser("compare", help="run every controller on the same scenarios; a Markdown table and a plot")
+    c.add_argument("--scenarios", nargs="+", default=list(SCENARIOS), metavar="SCENARIO",
+                   help=f"scenario names or TOML files (default: {' '.join(SCENARIOS)})")  # fmt: skip
+    c.add_argument("--controllers", nargs="+", default=list(LAWS), choices=list(LAWS), metavar="CONTROLLER",
+                   help=f"controllers (default: {' '.join(LAWS)})")  # fmt: skip
+    c.add_argument("--duration", type=float, help="simulated seconds of every run (default: each scenario's)")
+    c.add_argument("--out", type=Path, default=Path("compare"), help="output folder (default: compare/)")
+    c.add_argument("--quiet", action="store_true", help="no line per run")
+    c.set_defaults(func=_run)
+    return c

@@ -1,0 +1,35 @@
+"""`wiprig fault-matrix`: every controller against every fault of a set; a Markdown table (rig.faults.matrix)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from controllers.laws import LAWS
+from rig.faults import parse_fault
+from rig.faults.matrix import DURATION, STANDARD_FAULTS, fault_matrix, fault_set
+
+
+def _run(args: argparse.Namespace) -> int:
+    faults = [parse_fault(text) for text in args.fault] if args.fault else fault_set(args.fault_set)
+    fault_matrix(args.scenario, args.controllers, faults, args.out, args.duration, progress=not args.quiet)
+    print((args.out / "fault-matrix.md").read_text())
+    print(f"table: {args.out / 'fault-matrix.md'}, records: {args.out / 'runs'}")
+    return 0
+
+
+def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    m = subparsers.add_parser("fault-matrix", help="run every controller against every fault; a Markdown table")
+    m.add_argument("--scenario", default="default", help="scenario name or TOML file (default: default)")
+    m.add_argument("--controllers", nargs="+", default=list(LAWS), choices=list(LAWS), metavar="CONTROLLER",
+                   help=f"controllers (default: {' '.join(LAWS)})")  # fmt: skip
+    m.add_argument("--fault-set", type=Path, default=STANDARD_FAULTS, metavar="FILE",
+                   help="TOML file of [[fault]] tables (default: the standard set, one fault of each kind)")  # fmt: skip
+    m.add_argument("--fault", action="append", default=[], metavar="SPEC",
+                   help="a fault to run instead of the set, e.g. bus_off:t=3+0.3 (repeatable; docs/faults.md)")  # fmt: skip
+    m.add_argument("--duration", type=float, default=DURATION, help=f"simulated seconds of every run (default: {DURATION:g})")
+    m.add_argument("--out", type=Path, default=Path("fault-matrix"), help="output folder (default: fault-matrix/)")
+    m.add_argument("--quiet", action="store_true", help="no line per run")
+    m.set_defaults(func=_run)
+    return m
+

@@ -1,0 +1,167 @@
+"""`wiprig fault-matrix`: every controller against every fault of a fault set, one Markdown table.
+
+Each controller first runs the scenario without a fault (its baseline), then once per fault,
+in lockstep with the scenario's seeds: a faulted run is the baseline exactly up to the fault's
+start, so every difference in its figures is the fault's doing. The runs and their scores are
+`wiprig compare`'s (rig/compare.py): recorded under DIR/runs/<fault>--<controller>/ and scored
+from plant.csv. A cell says whether the robot survived or fell, and which figure grew most over
+that controller's baseline, with its value and the ratio.
+
+The standard set (rig/faults/sets/standard.toml) holds one representative instance of each fault
+kind; `fault_set` reads any file of scenario-style `[[fault]]` tables.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import re
+import sys
+import tomllib
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from rig.faults.catalogue import FaultError, format_fault, parse_fault, validate_fault
+from rig.scenario import Scenario, load_scenario
+from rig.tools.compare import CONTROLLERS, FIGURES, Score, outcome, run_and_score
+
+STANDARD_FAULTS = Path(__file__).resolve().parent / "sets" / "standard.toml"
+DURATION = 8.0  # [s] of every run: the standard faults start at 3 s
+BASELINE = "(no fault)"
+UNCHANGED = 1e-9  # a relative change below this is no change (the baseline is repeated exactly)
+_FORMATS = {key: fmt for key, _, fmt in FIGURES}
+
+
+def fault_set(path: str | Path = STANDARD_FAULTS) -> list[Any]:
+    """The `[[fault]]` tables of a TOML file, validated as a scenario's; errors name the file and
+    the entry."""
+    path = Path(path)
+    if not path.is_file():
+        raise FaultError(f"fault set {path}: no such file")
+    try:
+        doc = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as e:
+        raise FaultError(f"fault set {path}: not valid TOML: {e}") from None
+    extra = sorted(set(doc) - {"fault"})
+    if extra or not isinstance(doc.get("fault"), list) or not doc["fault"]:
+        raise FaultError(f"fault set {path}: expected [[fault]] tables only" + (f", not {extra}" if extra else ""))
+    return [validate_fault(table, f"fault set {path}: fault {i}") for i, table in enumerate(doc["fault"])]
+
+
+@dataclass
+class Degradation:
+    """The figure that grew most over the baseline: ratio inf when it was 0 (or finite) before."""
+
+    figure: str
+    value: float
+    baseline: float
+    ratio: float
+
+    def __str__(self) -> str:
+        if math.isinf(self.ratio):  # from 0 (or to never): the values say it, at any scale
+            return f"{self.figure} {_number(self.baseline, '.3g')} -> {_number(self.value, '.3g')}"
+        change = f"+{100 * (self.ratio - 1):.2g} %" if self.ratio < 1.1 else f"x{self.ratio:.3g}"
+        return f"{self.figure} {_number(self.value, _FORMATS[self.figure])} ({change})"
+
+
+def worst_degradation(figures: Mapping[str, float], baseline: Mapping[str, float]) -> Degradation | None:
+    """The figure with the largest ratio to its baseline value (every figure is worse when larger);
+    None when no figure grew. A figure that was 0 and is not, or that became infinite (a tilt that
+    never settles again), has an infinite ratio; among those the first in FIGURES' order wins."""
+    worst: Degradation | None = None
+    for key, _, _ in FIGURES:
+        value, base = figures.get(key, math.nan), baseline.get(key, math.nan)
+        if math.isnan(value) or math.isnan(base) or value <= base * (1 + UNCHANGED) + 1e-12:
+            continue
+        ratio = math.inf if base <= 0 or math.isinf(value) else value / base
+        if worst is None or ratio > worst.ratio:
+            worst = Degradation(key, value, base, ratio)
+    return worst
+
+
+def cell(score: Score, baseline: Score | None) -> str:
+    text = outcome(score, up="survived")
+    if baseline is not None and score.figures and baseline.figures:
+        worst = worst_degradation(score.figures, baseline.figures)
+        text += f"; {worst}" if worst else "; no figure worse"
+    return text.replace("|", "/").replace("\n", " ")
+
+
+@dataclass
+class Matrix:
+    scenario: Scenario
+    duration: float
+    faults: list[str]  # the labels (format_fault), in row order
+    controllers: list[str]
+    baselines: dict[str, Score]  # controller -> its fault-free run
+    cells: dict[tuple[str, str], Score]  # (fault label, controller) -> run
+
+    def markdown(self) -> str:
+        s = self.scenario
+        header = ["fault", *self.controllers]
+        lines = [
+            f"Fault matrix: scenario `{s.name}`, {self.duration:g} s per run, lockstep, rig.seed {s.rig.seed}, "
+            f"fault_seed {s.fault_seed}. Each cell: survived or fell, then the figure that grew most over the "
+            "controller's fault-free run (first row): its value and the ratio to the fault-free value "
+            "(`+n %` under x1.1, `a -> b` from 0 or to never). Figures as in `wiprig compare` (rig/compare.py): "
+            + ", ".join(f"{key} = {h}" for key, h, _ in FIGURES) + ".",
+            "",
+            "| " + " | ".join(header) + " |",
+            "|" + "|".join("---" for _ in header) + "|",
+            "| " + " | ".join([BASELINE, *(cell(self.baselines[c], None) for c in self.controllers)]) + " |",
+        ]
+        for label in self.faults:
+            cells = [cell(self.cells[label, c], self.baselines[c]) for c in self.controllers]
+            lines.append("| " + " | ".join([f"`{label}`", *cells]) + " |")
+        return "\n".join(lines) + "\n"
+
+
+def fault_matrix(
+    scenario: str | Path = "default",
+    controllers: Sequence[str] = CONTROLLERS,
+    faults: Sequence[Any] | None = None,
+    out: Path = Path("fault-matrix"),
+    duration: float = DURATION,
+    progress: bool = False,
+) -> Matrix:
+    """Run every controller without a fault and with each fault (`faults`: rig.faults entries or
+    their command-line strings; default the standard set); write out/fault-matrix.md and the
+    records under out/runs/ (without report.png: a matrix is a few hundred runs)."""
+    out = Path(out)
+    entries = [parse_fault(f) if isinstance(f, str) else f for f in (fault_set() if faults is None else faults)]
+    unknown = [c for c in controllers if c not in CONTROLLERS]
+    if unknown or not controllers:
+        raise ValueError(f"controllers {unknown or list(controllers)}: choose from {list(CONTROLLERS)}")
+    if not entries:
+        raise FaultError("fault matrix: no faults to run")
+    base = load_scenario(scenario, ["rig.mode='lockstep'", f"rig.duration={duration!r}"])
+    labels = [format_fault(f) for f in entries]
+    for label, f in zip(labels, entries):
+        if f.t_start >= duration:
+            raise FaultError(f"fault {label!r} starts at {f.t_start:g} s, not within the {duration:g} s runs")
+    if len(set(labels)) != len(labels):
+        raise FaultError(f"fault matrix: a fault is given twice: {sorted(x for x in labels if labels.count(x) > 1)}")
+    matrix = Matrix(base, duration, labels, list(controllers), {}, {})
+    for name in controllers:
+        matrix.baselines[name] = score = run_and_score(base, name, out / "runs" / f"no-fault--{name}", report=False)
+        if progress:
+            print(f"{BASELINE} / {name}: {cell(score, None)}", flush=True)
+    for label, f in zip(labels, entries):
+        for name in controllers:
+            folder = out / "runs" / f"{_slug(label)}--{name}"
+            matrix.cells[label, name] = score = run_and_score(base, name, folder, faults=[f], report=False)
+            if progress:
+                print(f"{label} / {name}: {cell(score, matrix.baselines[name])}", flush=True)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "fault-matrix.md").write_text(matrix.markdown())
+    return matrix
+
+
+def _number(value: float, fmt: str) -> str:
+    return "never" if math.isinf(value) else format(value, fmt)
+
+
+def _slug(label: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_.=+-]+", "_", label)

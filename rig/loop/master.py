@@ -1,0 +1,475 @@
+"""The co-simulation master: the loop that makes a controller believe it drives a real robot.
+
+Each communication step (1 ms by default) at time t:
+
+1. command frames whose delivery time has come reach the drives (their
+   answers, e.g. RTR polls, go out at once);
+2. the drives and the IMU turn the plant's outputs at t into the frames real
+   devices send, on their own clocks;
+3. lockstep only: if an IMU sample went out, the rig waits (with a timeout)
+   for the controller's two torque commands; they are delivered
+   `command_latency` later;
+4. the drives' torques and the scenario's disturbances drive the plant from t
+   to t + step; the record, the metrics and the telemetry see the result.
+
+Lockstep runs on simulated time (frames are stamped with it, so the log is a
+record of the simulated bus) and as fast as the computer allows. Real-time
+runs pace the same step on absolute wall-clock deadlines; a step that starts
+late is an overrun, handled by the scenario's policy:
+
+- `catch-up`: late steps run back to back until the loop is on time again
+  (simulated time stays locked to the wall clock on average);
+- `skip`: the missed periods are integrated in one longer plant step, and the
+  devices emit what fell due meanwhile (simulated time stays locked, fewer
+  steps);
+- `re-anchor`: the deadlines restart from now (the step rate is kept,
+  simulated time falls behind the wall clock by the overrun).
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+import math
+import threading
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from typing import Any
+
+import can
+import numpy as np
+from tqdm import tqdm
+
+from can_dbc.codec import rig_database
+from controllers.node import ControllerNode
+from rig.devices.odrive import ODriveAxis
+from rig.devices.xsens import CHANNELS, XsensMTi
+from rig.faults.catalogue import FaultInjector
+from rig.plant.fmu import INPUTS, Plant
+from rig.record.metrics import Metrics
+from rig.record.writer import RunRecord
+from rig.scenario import Scenario
+from rig.telemetry.publisher import NullTelemetry
+
+TILT_STEP_PULSE = 0.05  # s, the length of the push a tilt step test gives the body
+CONTROLLER_LOST_AFTER = 3  # consecutive lockstep timeouts before the rig stops waiting
+BUS_LOST_AFTER = 2.0  # s (wall clock) of nothing but bus errors that ends a run: a short bus-off is survived
+
+
+class BusLost(RuntimeError):
+    """The bus went away mid-run; the record is closed with status `bus_lost`."""
+
+
+@dataclass
+class Lateness:
+    """Per-step lateness of the real-time loop [s]."""
+
+    values: list[float] = field(default_factory=list)
+    overruns: int = 0
+    skipped_steps: int = 0
+
+    def summary(self, step: float) -> dict[str, Any]:
+        a = np.asarray(self.values) if self.values else np.zeros(1)
+        return {
+            "steps": len(self.values),
+            "p50_us": float(np.percentile(a, 50) * 1e6),
+            "p99_us": float(np.percentile(a, 99) * 1e6),
+            "max_us": float(a.max() * 1e6),
+            "overruns": self.overruns,
+            "skipped_steps": self.skipped_steps,
+            "step_us": step * 1e6,
+        }
+
+
+class Master:
+    """One run of a scenario: the plant, two drives and an IMU on `bus`, and the run record.
+
+    `node` is an in-process controller on its own bus (the virtual bus or any
+    other): lockstep calls its `service` synchronously, real-time runs it in a
+    thread. Without a node the rig serves whatever is on the bus (another
+    process, or real hardware).
+    """
+
+    def __init__(self, scenario: Scenario, bus: can.BusABC, metrics: Metrics, node: ControllerNode | None = None,
+                 telemetry: Any = None, progress: bool = False) -> None:  # fmt: skip
+        self.s = scenario
+        self.bus = bus
+        self.record: RunRecord | None = None
+        self.metrics = metrics
+        self.node = node
+        self.telemetry = telemetry or NullTelemetry()
+        self._telemetry_on = not isinstance(self.telemetry, NullTelemetry)
+        self._next_second = 1.0  # simulated time of the next bus/timing sample
+        self.progress = progress
+        self.db = rig_database()
+        self.dt = scenario.rig.step
+        self.n_steps = round(scenario.rig.duration / self.dt)
+        self.lockstep = scenario.rig.mode == "lockstep"
+        self._latency = scenario.rig.command_latency  # read per frame: not through pydantic
+        self._reference_at, self._disturbances_at = scenario.signal_functions()
+        self.counters: Counter[str] = Counter()
+        self.plant = Plant()
+        self.plant.setup(scenario.plant.model_dump())
+        d = scenario.drives
+        periods = {
+            "Get_Encoder_Estimates": d.feedback.encoder, "Get_Torques": d.feedback.torques, "Get_Iq": d.feedback.iq,
+            "Heartbeat": d.feedback.heartbeat, "Get_Error": d.feedback.error,
+            "Get_Bus_Voltage_Current": d.feedback.bus_voltage,
+        }  # fmt: skip
+        self.drives = {
+            side: ODriveAxis(f"ODrive_{side}", db=self.db, torque_constant=d.torque_constant,
+                             current_limit=d.current_limit, current_time_constant=d.current_time_constant,
+                             watchdog_timeout=d.watchdog_timeout, bus_voltage=d.bus_voltage,
+                             counts_per_rev=d.encoder_cpr, periods=periods, phase=phase)  # fmt: skip
+            for side, phase in (("L", d.phase_L), ("R", d.phase_R))
+        }
+        imu = scenario.imu
+        self.imu = XsensMTi(
+            db=self.db, seed=scenario.rig.seed, rate_hz=imu.rate_hz, noise_ratio=imu.noise_ratio,
+            noise_std=_imu_channels(imu.noise_std.gyro, imu.noise_std.acc, math.degrees(imu.noise_std.euler)),
+            bias=_imu_bias(imu.bias.gyro, imu.bias.acc),
+        )  # fmt: skip
+        self._rx = {}  # frame ID -> drive, for every frame a drive receives
+        for drive in self.drives.values():
+            for frame_id in drive._rx_ids:
+                self._rx[frame_id] = drive
+            for frame_id in drive._tx_ids:  # RTR polls of the drive's own frames
+                self._rx[frame_id] = drive
+        self._torque_ids = {self.db.message(f"Axis{n}_Set_Input_Torque").frame_id for n in (8, 9)}
+        self.faults = FaultInjector(scenario.fault, seed=scenario.fault_seed, db=self.db,
+                                    plant=scenario.plant.model_dump(), bitrate=scenario.bus.bitrate)  # fmt: skip
+        self._imu_ids = {m.frame_id for m in self.db.messages if "MTi" in m.senders}
+        self._pending: list[tuple[float, int, can.Message]] = []  # heap: (delivery time, arrival, frame)
+        self._arrivals = itertools.count()
+        self._timeouts_in_a_row = 0
+        self._bus_errors_in_a_row = 0
+        self._bus_failing_since: float | None = None
+        self.controller_lost = False
+        self.stop_signal: int | None = None  # set by a signal handler: the loop stops at the next step
+        self.lateness = Lateness()
+        self._output_names = (*self.plant.real_outputs, *self.plant.bool_outputs)
+        self.columns = [*INPUTS, *self._output_names]
+        self._y = self._read_outputs()
+        self._u = [0.0] * len(INPUTS)
+        self._fallen_seen = False
+        self._slipping = False
+        self.wall_time = 0.0
+        self._tilt_pulse = _tilt_step_torque(scenario)
+
+    # -- the loop ---------------------------------------------------------------------------------
+
+    def run(self, record: RunRecord) -> None:
+        """Run to the scenario's duration, streaming into `record` (which the caller closes)."""
+        self.record = record
+        self._event(0.0, "rig", "run_start", scenario=self.s.name, mode=self.s.rig.mode)
+        self.record.plant_row(0.0, self._row())
+        if self.node is not None and self.lockstep:
+            self.node.start(0.0)
+        bar = tqdm(total=self.n_steps, unit="step", disable=not self.progress, mininterval=0.5, leave=False)
+        self._wall0 = wall0 = time.perf_counter()
+        try:
+            if self.lockstep:
+                for k in range(self.n_steps):
+                    self._stop_if_asked()
+                    self._step(k, k * self.dt, self.dt)
+                    if k % 1000 == 0:
+                        bar.update(1000 if k else 1)
+            else:
+                self._run_realtime(bar)
+        finally:
+            bar.close()
+            self.wall_time = time.perf_counter() - wall0
+            self.faults.finish(self.plant.time)
+            self._fault_events()
+            self._publish_second(self.plant.time, final=True)
+            self._event(self.plant.time, "rig", "run_end", scenario=self.s.name)
+            self._stop_node()
+
+    def _stop_if_asked(self) -> None:
+        """A signal asked the run to stop (rig.loop.run.stop_on_signals): stop here, between steps."""
+        if self.stop_signal is not None:
+            raise KeyboardInterrupt(f"signal {self.stop_signal}")
+
+    def close(self) -> None:
+        self._stop_node()
+        self.plant.close()
+
+    def _step(self, k: int, t: float, h: float) -> None:
+        faults = self.faults
+        self._deliver(t)
+        faults.apply_device_faults(t, self.drives)
+        if parameters := faults.plant_parameters(t):
+            self.plant.set(parameters)
+        y = self._y
+        frames = faults.device_frames("ODrive_L", self.drives["L"].update(t, y["phi_L"], y["phi_dot_L"]), t)
+        frames += faults.device_frames("ODrive_R", self.drives["R"].update(t, y["phi_R"], y["phi_dot_R"]), t)
+        theta, alpha, gyro, acc = faults.imu_truth(t, y["theta"], y["alpha"], (y["gyro_x"], y["gyro_y"], y["gyro_z"]),
+                                                   (y["acc_x"], y["acc_y"], y["acc_z"]))  # fmt: skip
+        imu_frames = self.imu.update(t, theta, alpha, gyro, acc)
+        frames += faults.device_frames("MTi", imu_frames, t)
+        sample_out = False  # whether an IMU frame reached the bus
+        for msg in [out for msg in frames for out in faults.tx(msg, t)] + faults.due(t):
+            self._send(msg)
+            sample_out |= not msg.is_error_frame and msg.arbitration_id in self._imu_ids
+        if self.lockstep and imu_frames:  # a sample fell due: the controller's turn
+            self._wait_for_commands(t, sample_out)
+        elif not (self.lockstep and self.node):  # an in-process node in lockstep only speaks when served
+            self._receive(t, block=False)
+
+        dist = self._disturbances_at(t)
+        faults.plant_inputs(t, dist, y)
+        self._u = u = [self.drives["L"].torque, self.drives["R"].torque, *(dist[n] for n in INPUTS[2:])]
+        if self._tilt_pulse and self._tilt_pulse[0] <= t < self._tilt_pulse[0] + TILT_STEP_PULSE:
+            u[INPUTS.index("tau_dist_pitch")] += self._tilt_pulse[1]
+        self.plant.set_inputs(u)
+        self.plant.step(h)
+        t1 = self.plant.time
+        self._y = y = self._read_outputs()
+        self.record.plant_row(t1, self._row())
+        ref = self._reference_at(t1)
+        y["tau_L"], y["tau_R"] = u[0], u[1]
+        self.metrics.plant_step(t1, y, ref.v, ref.theta)
+        self._watch_plant(t1)
+        if self._telemetry_on and self.telemetry.plant(t1, y):
+            self.telemetry.inputs(t1, dict(zip(INPUTS, u)))
+        if t1 >= self._next_second - 1e-9:
+            self._next_second += 1.0
+            self._publish_second(t1)
+
+    def _run_realtime(self, bar: tqdm) -> None:
+        policy = self.s.rig.overrun
+        if self.node is not None:
+            stop = threading.Event()
+            start = time.perf_counter()
+            thread = threading.Thread(target=self.node.run, args=(stop, lambda: time.perf_counter() - start),
+                                      name="controller", daemon=True)  # fmt: skip
+            thread.start()
+            self._node_thread = (thread, stop)
+        anchor, k_anchor, k = time.perf_counter(), 0, 0
+        while k < self.n_steps:
+            self._stop_if_asked()
+            deadline = anchor + (k - k_anchor) * self.dt
+            sleep_until(deadline)
+            late = time.perf_counter() - deadline
+            self.lateness.values.append(late)
+            h, advance = self.dt, 1
+            if late > self.dt:
+                self.lateness.overruns += 1
+                missed = int(late / self.dt)
+                if policy == "skip":
+                    advance = min(1 + missed, self.n_steps - k)
+                    h = advance * self.dt
+                    self.lateness.skipped_steps += advance - 1
+                elif policy == "re-anchor":
+                    anchor, k_anchor = time.perf_counter(), k
+            self._step(k, self.plant.time, h)
+            k += advance
+            if k % 1000 < advance:
+                bar.update(1000)
+
+    # -- frames -----------------------------------------------------------------------------------
+
+    def _send(self, msg: can.Message) -> None:
+        if not self.lockstep:
+            msg.timestamp = self.plant.time
+        try:
+            self.bus.send(msg)
+            if self._bus_failing_since is not None:
+                self._bus_recovered(msg.timestamp)
+        except can.CanError as e:
+            self._bus_error(msg.timestamp, "send", e)
+            return
+        self._log_frame(msg)
+
+    def _receive(self, t: float, block: bool, deadline: float | None = None) -> set[int]:
+        """Take frames from the bus (until `deadline` if blocking); returns the torque IDs seen."""
+        torques: set[int] = set()
+        while True:
+            timeout = 0.0 if not block else max(0.0, deadline - time.perf_counter())
+            try:
+                msg = self.bus.recv(timeout=timeout)
+                if self._bus_failing_since is not None:
+                    self._bus_recovered(t)
+            except can.CanError as e:
+                self._bus_error(t, "recv", e)
+                return torques
+            if msg is None:
+                return torques
+            t_rx = t + self._latency if self.lockstep else self.plant.time
+            msg.timestamp = t_rx
+            if msg.arbitration_id in self._torque_ids and not msg.is_remote_frame:
+                torques.add(msg.arbitration_id)  # the controller answered, whatever the bus does with it
+            for m in self.faults.rx(msg, t_rx):  # the log holds what the bus carried: after the faults
+                self._log_frame(m)
+                heapq.heappush(self._pending, (m.timestamp, next(self._arrivals), m))
+            if block and torques == self._torque_ids:
+                return torques
+
+    def _wait_for_commands(self, t: float, sample_out: bool = True) -> None:
+        if self.node is not None:  # served at every due sample, so that it notices stale input
+            self.node.service(t)
+            self._receive(t, block=False)
+            return
+        if not sample_out:  # a fault kept the sample off the bus: nothing to wait for
+            self._receive(t, block=False)
+            return
+        if self.controller_lost:
+            if self._receive(t, block=False):
+                self.controller_lost = False
+                self._event(t, "rig", "controller_back")
+            return
+        seen = self._receive(t, block=True, deadline=time.perf_counter() + self.s.rig.lockstep_timeout)
+        if seen == self._torque_ids:
+            self._timeouts_in_a_row = 0
+            return
+        self.counters["lockstep_timeouts"] += 1
+        self._timeouts_in_a_row += 1
+        if self._timeouts_in_a_row >= CONTROLLER_LOST_AFTER:
+            self.controller_lost = True
+            self._event(t, "rig", "controller_lost", timeouts=self._timeouts_in_a_row)
+
+    def _deliver(self, t: float) -> None:
+        while self._pending and self._pending[0][0] <= t + 1e-12:
+            t_rx, _, msg = heapq.heappop(self._pending)
+            drive = self._rx.get(msg.arbitration_id)
+            if drive is None:
+                self.counters["error_frames" if msg.is_error_frame else "unknown_id_frames"] += 1
+                continue
+            for answer in self.faults.device_frames(drive.node, drive.on_frame(msg, t_rx), t):
+                for out in self.faults.tx(answer, t):
+                    self._send(out)
+
+    def _log_frame(self, msg: can.Message) -> None:
+        self.record.frame(msg)
+        self.metrics.frame(msg.timestamp, msg.arbitration_id, msg.dlc, msg.is_remote_frame, msg.is_error_frame)
+
+    def _bus_recovered(self, t: float) -> None:
+        self._event(t, "bus", "bus_recovered", failed_calls=self._bus_errors_in_a_row)
+        self._bus_errors_in_a_row, self._bus_failing_since = 0, None
+
+    def _bus_error(self, t: float, where: str, e: Exception) -> None:
+        self.counters[f"bus_{where}_errors"] += 1
+        self._bus_errors_in_a_row += 1
+        now = time.perf_counter()
+        if self._bus_failing_since is None:
+            self._bus_failing_since = now
+            self._event(t, "bus", "bus_error", where=where, error=str(e))
+        elif now - self._bus_failing_since > BUS_LOST_AFTER:
+            raise BusLost(f"the CAN bus failed {self._bus_errors_in_a_row} times in a row for "
+                          f"{BUS_LOST_AFTER:g} s ({where}): {e}")  # fmt: skip
+
+    # -- plant and devices ------------------------------------------------------------------------
+
+    def _read_outputs(self) -> dict[str, float]:
+        self._outputs = (*self.plant.real_values(), *self.plant.bool_values())  # in _output_names' order
+        return dict(zip(self._output_names, self._outputs))
+
+    def _row(self) -> list[float]:
+        return [*self._u, *self._outputs]
+
+    def _watch_plant(self, t: float) -> None:
+        y = self._y
+        if y["slipping"] != self._slipping:
+            self._slipping = y["slipping"]
+            self._event(t, "plant", "slip_start" if self._slipping else "slip_stop", F_lat=y["F_lat"])
+        if y["fallen"] and not self._fallen_seen:
+            self._fallen_seen = True
+            self._event(t, "plant", "fall", alpha=y["alpha"])
+        for side, drive in self.drives.items():
+            while len(drive.events) > self.counters[f"drive_{side}_events"]:
+                te, name, details = drive.events[self.counters[f"drive_{side}_events"]]
+                self.counters[f"drive_{side}_events"] += 1
+                self._event(te, f"ODrive_{side}", name, **details)
+        self._fault_events()
+        if self.node is not None:
+            while len(self.node.events) > self.counters["node_events"]:
+                te, name, details = self.node.events[self.counters["node_events"]]
+                self.counters["node_events"] += 1
+                self._event(te, "controller", name, **details)
+
+    def _fault_events(self) -> None:
+        while len(self.faults.events) > self.counters["fault_events"]:
+            te, source, name, details = self.faults.events[self.counters["fault_events"]]
+            self.counters["fault_events"] += 1
+            self._event(te, source, name, **details)
+            self.record.marker(te, fault_marker(source, name, details))
+
+    def _event(self, t: float, source: str, name: str, **details: Any) -> None:
+        self.record.event(t, source, name, **details)
+        self.telemetry.event(t, source, name, **details)
+
+    def _publish_second(self, t: float, final: bool = False) -> None:
+        """Bus and timing telemetry, once a simulated second and at the end."""
+        self.telemetry.bus(t, self.metrics.bus_snapshot(), final=final)
+        wall = time.perf_counter() - self._wall0
+        late = self.lateness.values
+        self.telemetry.timing(t, {"rtf": t / wall if wall > 0 else None, "mode": self.s.rig.mode, "wall_s": wall,
+                                  "lateness_us": late[-1] * 1e6 if late else None,
+                                  "lateness_max_us": max(late[-1000:]) * 1e6 if late else None,
+                                  "overruns": self.lateness.overruns,
+                                  "skipped_steps": self.lateness.skipped_steps})  # fmt: skip
+
+    def _stop_node(self) -> None:
+        thread_stop = getattr(self, "_node_thread", None)
+        if thread_stop:
+            thread, stop = thread_stop
+            stop.set()
+            thread.join(timeout=2.0)
+            self._node_thread = None
+
+    def summary(self) -> dict[str, Any]:
+        """The rig's part of summary.json (the record adds status, metrics and files)."""
+        wall = self.wall_time
+        drive_counters = {side: dict(d.counters) for side, d in self.drives.items()}
+        events = [e for d in self.drives.values() for e in d.events]
+        summary: dict[str, Any] = {
+            "real_time_factor": self.plant.time / wall if wall > 0 else math.inf,
+            "rig_counters": dict(self.counters),
+            "drives": {side: {"state": d.state, "armed": d.armed, "counters": drive_counters[side]}
+                       for side, d in self.drives.items()},  # fmt: skip
+            "faults": {
+                "watchdog": sum(1 for _, n, _ in events if n == "watchdog"),
+                "estop": sum(1 for _, n, _ in events if n == "estop"),
+                "controller_lost": self.controller_lost,
+                "injected": self.faults.summary(),
+            },
+        }
+        if self.node is not None:
+            summary["controller"] = {"name": self.node.law.name, "counters": dict(self.node.counters)}
+        if not self.lockstep:
+            summary["realtime"] = self.lateness.summary(self.dt)
+        return summary
+
+
+def fault_marker(source: str, name: str, details: dict[str, Any]) -> str:
+    """A fault event as the bus log's marker text: `source name key=value ...` (the fault first)."""
+    return " ".join([source, name, *(f"{k}={v}" for k, v in details.items())])
+
+
+def _tilt_step_torque(s: Scenario) -> tuple[float, float] | None:
+    """(start, torque) of the tilt step's pitch push: with the wheels free, upright, the body's
+    tilt obeys alpha'' = (m11 / Delta0) tau, so alpha = m11 tau T^2 / (2 Delta0) at the end."""
+    step = s.reference.tilt_step
+    if step is None:
+        return None
+    p = s.plant
+    m11 = p.m_body + p.m_chassis + 2 * p.m_wheel + 2 * p.I_wheel / p.r_wheel**2
+    delta0 = m11 * (p.I_body_pitch + p.m_body * p.l_com**2) - (p.m_body * p.l_com) ** 2
+    return step.t, 2 * step.alpha * delta0 / (m11 * TILT_STEP_PULSE**2)
+
+
+def sleep_until(deadline: float) -> None:
+    """Sleep most of the way, then spin: time.sleep alone overshoots by ~50-100 us."""
+    while (remaining := deadline - time.perf_counter()) > 0:
+        if remaining > 3e-4:
+            time.sleep(remaining - 2e-4)
+
+
+def _imu_channels(gyro: float, acc: float, euler_deg: float) -> dict[str, float]:
+    """The scenario's noise by group, as the IMU's channels (its Euler angles are in degrees)."""
+    return dict(zip(CHANNELS, [euler_deg] * 3 + [gyro] * 3 + [acc] * 3))
+
+
+def _imu_bias(gyro: list[float], acc: list[float]) -> dict[str, float]:
+    return dict(zip(CHANNELS[3:], [*gyro, *acc]))

@@ -1,0 +1,379 @@
+"""report.png: a run at a glance, drawn from the run folder's plant.csv, controller.csv and the metrics.
+
+Six panels come from plant.csv for every run; when the record has a controller.csv
+(an in-process controller's internals), the panels listed for that law in
+CONTROLLER_PANELS follow, so a paper's controller is shown as the paper shows it
+(Li & Zhang's Figs. 2-8, Dao's phase switch). The panel lists are data: a law gets
+its figures by adding an entry, not code. The panels drawn are named in the PNG's
+own text chunks (`report_panels`), which is how a test knows what the figure holds.
+
+Drawn with matplotlib's Agg canvas directly (no pyplot), so it needs no display
+and leaves the caller's matplotlib backend alone. plant.csv is read a block of
+rows at a time and each signal reduced on the way to a min/max envelope of at
+most MAX_POINTS points (which keeps every peak that plain subsampling could
+drop), so drawing a 1000 s run takes no more memory than a 10 s one.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import math
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import BinaryIO, Literal
+
+import numpy as np
+from matplotlib.axes import Axes
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+from rig.record.metrics import Metrics
+from rig.scenario import Scenario
+
+MAX_POINTS = 5000
+BLOCK_ROWS = 20_000  # plant.csv rows parsed at a time: a few MB, whatever the run's length
+COLUMNS = ("time", "alpha", "theta", "v", "tau_L", "tau_R", "friction_use")
+# plant.csv columns the derived signals need; a record without them just draws fewer lines
+OPTIONAL_COLUMNS = ("x", "y", "phi_L", "phi_R", "F_lat")
+LOAD_BUDGET = 0.5  # worst-case bus load the message set must stay under (can-message-set.md)
+PANEL_HEIGHT = 2.3  # inches per panel
+PANELS_KEY, CONTROLLER_KEY = "wiprig panels", "wiprig controller"  # report.png text chunks
+DEG = math.degrees(1.0)
+
+
+def _header(f: BinaryIO) -> list[str]:
+    return f.readline().decode().rstrip("\n").split(",")
+
+
+def _scan(path: Path) -> tuple[list[str], int]:
+    """(header, number of complete rows): a last line cut short by a crash is not a row."""
+    with open(path, "rb") as f:
+        header = _header(f)
+        rows = sum(chunk.count(b"\n") for chunk in iter(lambda: f.read(1 << 20), b""))
+    return header, rows
+
+
+def _check_columns(path: Path, header: Sequence[str], columns: Sequence[str]) -> None:
+    missing = [c for c in columns if c not in header]
+    if missing:
+        raise ValueError(f"{path}: no column(s) {missing}")
+
+
+def read_csv(path: Path, columns: Sequence[str] | None = None) -> dict[str, np.ndarray]:
+    """The named columns (all when None) of a record CSV, ignoring a last line cut short by a crash."""
+    header, rows = _scan(path)
+    columns = header if columns is None else list(columns)
+    _check_columns(path, header, columns)
+    if rows == 0:
+        return {c: np.empty(0) for c in columns}
+    data = np.loadtxt(path, delimiter=",", skiprows=1, max_rows=rows, usecols=[header.index(c) for c in columns], ndmin=2)
+    return {c: data[:, i] for i, c in enumerate(columns)}
+
+
+def read_plant_csv(path: Path, columns: Sequence[str]) -> dict[str, np.ndarray]:
+    """The named columns of plant.csv, ignoring a last line cut short by a crash."""
+    return read_csv(path, columns)
+
+
+def _bucket(rows: int, max_points: int) -> int:
+    """Rows per envelope bucket: 1 (every row kept) when the rows fit in max_points."""
+    return 1 if rows <= max_points else math.ceil(rows / (max_points // 2))
+
+
+def _reduce(t: np.ndarray, y: np.ndarray, bucket: int) -> tuple[np.ndarray, np.ndarray]:
+    if bucket == 1:
+        return t, y
+    starts = np.arange(0, len(t), bucket)
+    lo, hi = np.minimum.reduceat(y, starts), np.maximum.reduceat(y, starts)
+    return np.repeat(t[starts], 2), np.column_stack([lo, hi]).ravel()
+
+
+def envelope(t: np.ndarray, y: np.ndarray, max_points: int = MAX_POINTS) -> tuple[np.ndarray, np.ndarray]:
+    """(t, y) reduced to each bucket's minimum and maximum, at most max_points points."""
+    return _reduce(t, y, _bucket(len(t), max_points))
+
+
+@dataclass
+class Reduced:
+    """Signals of plant.csv as drawn: min/max envelopes against time, and for x-y plots the first
+    sample of every bucket."""
+
+    envelopes: dict[str, tuple[np.ndarray, np.ndarray]]
+    samples: dict[str, np.ndarray]
+
+    def __getitem__(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        return self.envelopes[name]
+
+
+def reduce_plant(path: Path, scenario: Scenario, columns: Sequence[str], derived: Sequence[str] = (),
+                 max_points: int = MAX_POINTS, block_rows: int = BLOCK_ROWS) -> Reduced:  # fmt: skip
+    """`columns` of plant.csv and the DERIVED signals `derived`, read and reduced a block of rows at
+    a time. Blocks hold whole buckets, so the envelope is the one of the whole series; each block
+    after the first starts with the previous one's last row, for the rates' backward difference.
+    A derived signal whose inputs the record lacks is left out."""
+    header, rows = _scan(path)
+    columns = ["time", *(c for c in columns if c != "time")]
+    _check_columns(path, header, columns)
+    bucket = _bucket(rows, max_points)
+    block = bucket * max(1, block_rows // bucket)
+    names = [*columns, *derived]
+    pieces: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {n: [] for n in names}
+    samples: dict[str, list[np.ndarray]] = {n: [] for n in names}
+    usecols = [header.index(c) for c in columns]
+    previous: np.ndarray | None = None
+    with open(path, "rb") as f:
+        f.readline()
+        for first in range(0, rows, block):
+            lines = itertools.islice(f, min(block, rows - first))  # exactly these rows, nothing read ahead
+            data = np.loadtxt(lines, delimiter=",", usecols=usecols, ndmin=2)
+            overlap = previous is not None
+            rows_here = np.vstack([previous, data]) if overlap else data
+            previous = data[-1:].copy()  # copies: a view would keep the whole block alive
+            values: dict[str, np.ndarray] = {c: rows_here[:, i] for i, c in enumerate(columns)}
+            for name in derived:
+                if name in pieces:
+                    try:
+                        values[name] = DERIVED[name](values, scenario)
+                    except KeyError:  # the record lacks an input of this signal
+                        del pieces[name], samples[name]
+            t = values["time"][overlap:]
+            for name in pieces:
+                y = values[name][overlap:]
+                pieces[name].append(_reduce(t, y, bucket))
+                samples[name].append(y[::bucket].copy())
+    empty = (np.empty(0), np.empty(0))
+    return Reduced(
+        envelopes={n: tuple(np.concatenate(a) for a in zip(*p)) if p else empty for n, p in pieces.items()},  # type: ignore[misc]
+        samples={n: np.concatenate(p) if p else np.empty(0) for n, p in samples.items()},
+    )
+
+
+# -- signals derived from plant.csv and the scenario --------------------------------------------
+
+
+def distance(plant: Mapping[str, np.ndarray], scenario: Scenario) -> np.ndarray:
+    """s as the controller's estimator has it: r times the absolute wheel angle (encoder + tilt)."""
+    r = scenario.plant.r_wheel
+    return 0.5 * r * (plant["phi_L"] + plant["phi_R"]) + r * plant["alpha"]
+
+
+def references(t: np.ndarray, scenario: Scenario) -> np.ndarray:
+    """Rows (s_ref, v_ref, theta_ref, omega_ref) at the times t."""
+    return np.array([scenario.reference_at(x) for x in t]).reshape(-1, 4)
+
+
+def _rate(t: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Backward-difference rate, the first sample's set to 0 (no step before the run)."""
+    return np.concatenate([[0.0], np.diff(y) / np.diff(t)]) if len(t) > 1 else np.zeros_like(y)
+
+
+def _refs(p: dict[str, np.ndarray], s: Scenario) -> np.ndarray:
+    """references() at p's times, computed once per block (a Python call per row)."""
+    if "_references" not in p:
+        p["_references"] = references(p["time"], s)
+    return p["_references"]
+
+
+Derived = Callable[[dict[str, np.ndarray], Scenario], np.ndarray]
+DERIVED: dict[str, Derived] = {
+    "theta_ref": lambda p, s: _refs(p, s)[:, 2],
+    "v_ref": lambda p, s: _refs(p, s)[:, 1],
+    "heading_error": lambda p, s: np.remainder(p["theta"] - _refs(p, s)[:, 2] + math.pi, 2 * math.pi) - math.pi,
+    "position_error": lambda p, s: distance(p, s) - _refs(p, s)[:, 0],
+    "tau_L_rate": lambda p, s: _rate(p["time"], p["tau_L"]),
+    "tau_R_rate": lambda p, s: _rate(p["time"], p["tau_R"]),
+}
+
+
+# -- panels as data -------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Line:
+    """One curve: a column of plant.csv ("plant"), of controller.csv ("controller") or a DERIVED signal."""
+
+    column: str
+    source: Literal["plant", "controller", "derived"] = "plant"
+    label: str | None = None
+    scale: float = 1.0
+    style: str = "-"
+
+
+@dataclass(frozen=True)
+class Panel:
+    """One axes. xy: the first line is plotted against the second's values, not time (a trajectory)."""
+
+    name: str
+    ylabel: str
+    lines: tuple[Line, ...]
+    xy: bool = False
+
+
+def _c(column: str, label: str | None = None, scale: float = 1.0, style: str = "-") -> Line:
+    return Line(column, "controller", label, scale, style)
+
+
+def _d(column: str, label: str | None = None, scale: float = 1.0, style: str = "-") -> Line:
+    return Line(column, "derived", label, scale, style)
+
+
+TRAJECTORY = Panel("trajectory", "y [m]", (Line("x"), Line("y")), xy=True)
+
+# Per law (its `name`): the panels after the six common ones. Li & Zhang: the paper's Figs. 2-8
+# (2 heading and 5 velocity and 6 torques are common panels); Dao: the switch from (35) to the
+# backstepping input, which the torque rate shows to be smooth, and this project's LeanPlan if on.
+CONTROLLER_PANELS: dict[str, tuple[Panel, ...]] = {
+    "li_zhang": (
+        Panel("heading_error", "heading error [deg] (Fig. 3)", (_d("heading_error", "theta - theta_d", DEG), _c("e_theta", "law's e_theta", DEG, "--"))),
+        Panel("tilt_error", "tilt error [deg] (Fig. 4)", (Line("alpha", label="alpha - alpha_d (plant)", scale=DEG), _c("e_alpha", "law's e_alpha (measured)", DEG, "--"))),
+        Panel("force_error", "force [N] (Fig. 7)", (_c("lambda_e", "lambda_e (law)"), _c("F_lat_model", "lateral force (law's model)", style="--"), Line("F_lat", label="F_lat (plant)", style=":"))),
+        Panel("force_loop", "force loop output [N]", (_c("tau_b", "tau_b (54), projected out"),)),
+        Panel("adaptation", "adaptive c_i [1]", tuple(_c(f"c{i}", f"c{i}") for i in range(1, 7))),
+        TRAJECTORY,
+    ),
+    "dao": (
+        Panel("position_error", "position error [m]", (_d("position_error", "s - s_ref"), _c("x_e", "law's x_e = x - x_d", 1.0, "--"), _c("x_d", "LeanPlan's x_d - s_ref", 1.0, ":"))),
+        Panel("planned_lean", "tilt [deg]", (Line("alpha", label="alpha", scale=DEG), _c("alpha_d", "LeanPlan's alpha_d (0: no plan)", DEG, "--"))),
+        Panel("torque_rate", "torque rate [N m/s]", (_d("tau_L_rate", "d tau_L/dt"), _d("tau_R_rate", "d tau_R/dt", style="--"))),
+        Panel("virtual_input", "virtual input u [m/s^2]", (_c("u", "u applied"), _c("u_lyap", "u (35)", style=":"), _c("u_bar", "u_bar (36)", style=":"), _c("u3", "u3 (37)", style="--"))),
+        Panel("phase", "phase [1]", (_c("phase", "1: (35), 2: (36)-(37)"),)),
+        TRAJECTORY,
+    ),
+    "lqr": (
+        Panel("position_error", "position error [m]", (_d("position_error", "s - s_ref"),)),
+        TRAJECTORY,
+    ),
+    "pid": (
+        Panel("tilt_setpoint", "tilt [deg]", (Line("alpha", label="alpha", scale=DEG), _c("alpha_sp", "set-point", DEG, "--"))),
+        TRAJECTORY,
+    ),
+}
+COMMON_PANELS = ("tilt", "heading", "speed", "torque", "friction", "bus")
+
+
+def write_report(folder: Path, scenario: Scenario, metrics: Metrics | None) -> Path:
+    """Draw `folder/report.png`; the status (and error) in its title come from `folder/summary.json`."""
+    folder = Path(folder)
+    with open(folder / "plant.csv", "rb") as f:
+        header = _header(f)  # the columns to ask for (reduce_plant scans the rows)
+    summary_path = folder / "summary.json"
+    summary = json.loads(summary_path.read_text()) if summary_path.is_file() else {"status": "running"}
+    law = (summary.get("controller") or {}).get("name") or scenario.controller.name.replace("-", "_")
+    controller_csv = folder / "controller.csv"
+    internals = read_csv(controller_csv) if controller_csv.is_file() else None
+    panels = CONTROLLER_PANELS.get(law, ()) if internals is not None else ()
+    lines = [line for p in panels for line in p.lines]
+    columns = [*COLUMNS, *(c for c in OPTIONAL_COLUMNS if c in header),
+               *(x.column for x in lines if x.source == "plant" and x.column in header)]  # fmt: skip
+    derived = [x.column for x in lines if x.source == "derived"]
+    plant = reduce_plant(folder / "plant.csv", scenario, list(dict.fromkeys(columns)), list(dict.fromkeys(derived)))
+
+    n = len(COMMON_PANELS) + len(panels)
+    fig = Figure(figsize=(10, PANEL_HEIGHT * n), layout="constrained")
+    FigureCanvasAgg(fig)
+    title = f"{scenario.name}: {summary.get('status', '?')}" + (f" ({law})" if internals is not None else "")
+    if summary.get("error"):
+        title += f" ({summary['error'][:80]})"
+    if metrics and metrics.fall_time is not None:
+        title += f", fell at {metrics.fall_time:.3f} s"
+    fig.suptitle(title, fontsize=14)
+    axes = list(fig.subplots(n, 1))
+    time_axes = [ax for ax, p in zip(axes[len(COMMON_PANELS):], panels) if not p.xy]
+    for ax in axes[1 : len(COMMON_PANELS)] + time_axes:
+        ax.sharex(axes[0])
+    ax_tilt, ax_heading, ax_speed, ax_torque, ax_friction, ax_bus = axes[: len(COMMON_PANELS)]
+
+    def plot(ax: Axes, name: str, scale: float = 1.0) -> np.ndarray:
+        te, ye = plant[name]
+        ax.plot(te, ye * scale, linewidth=0.8, label=name)
+        return te
+
+    te = plot(ax_tilt, "alpha", DEG)
+    ax_tilt.set_ylabel("tilt [deg]")
+    reference = references(te, scenario)
+    plot(ax_heading, "theta", DEG)
+    ax_heading.plot(te, np.degrees(reference[:, 2]), "--", linewidth=0.8, label="reference")
+    ax_heading.set_ylabel("heading [deg]")
+    plot(ax_speed, "v")
+    ax_speed.plot(te, reference[:, 1], "--", linewidth=0.8, label="reference")
+    ax_speed.set_ylabel("speed [m/s]")
+    plot(ax_torque, "tau_L")
+    plot(ax_torque, "tau_R")
+    ax_torque.set_ylabel("wheel torque [N m]")
+    plot(ax_friction, "friction_use")
+    ax_friction.axhline(1.0, color="red", linestyle=":", linewidth=0.8, label="friction limit")
+    ax_friction.set_ylabel("friction use [1]")
+    ax_friction.set_ylim(bottom=0.0)
+
+    if metrics is not None and metrics.frames:
+        starts, loads = metrics.bus_load_series()
+        ax_bus.step(starts, loads * 100, where="post", linewidth=0.8, label=f"per {metrics.window * 1000:g} ms")
+        mean = metrics.summary()["bus"]["load_mean"]
+        ax_bus.axhline(mean * 100, color="gray", linewidth=0.8, label=f"mean {mean:.1%}")
+    else:
+        ax_bus.text(0.5, 0.5, "no bus data", transform=ax_bus.transAxes, ha="center", va="center")
+    ax_bus.axhline(LOAD_BUDGET * 100, color="red", linestyle=":", linewidth=0.8, label="budget")
+    ax_bus.set_ylabel("bus load, worst-case stuffing [%]")
+    ax_bus.set_ylim(bottom=0.0)
+
+    for ax, panel in zip(axes[len(COMMON_PANELS):], panels):
+        _draw_panel(ax, panel, plant, internals or {})
+    if time_axes:
+        time_axes[-1].set_xlabel("time [s]")
+    else:
+        ax_bus.set_xlabel("time [s]")
+
+    for ax, panel in zip(axes, [*(None,) * len(COMMON_PANELS), *panels]):
+        ax.grid(True, linewidth=0.3)
+        if metrics and metrics.fall_time is not None and not (panel and panel.xy):
+            ax.axvline(metrics.fall_time, color="black", linewidth=0.8)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(loc="upper right", fontsize=8)
+
+    path = folder / "report.png"
+    names = [*COMMON_PANELS, *(p.name for p in panels)]
+    fig.savefig(path, dpi=100, metadata={PANELS_KEY: " ".join(names), CONTROLLER_KEY: law})
+    return path
+
+
+def report_panels(path: Path) -> tuple[str, list[str]]:
+    """(controller, panel names) as written into a report.png's text chunks."""
+    from PIL import Image
+
+    with Image.open(path) as image:
+        text = image.text  # type: ignore[attr-defined]
+    return text.get(CONTROLLER_KEY, ""), text.get(PANELS_KEY, "").split()
+
+
+def _draw_panel(ax: Axes, panel: Panel, plant: Reduced, internals: Mapping[str, np.ndarray]) -> None:
+    """One CONTROLLER_PANELS entry; a line whose data the record lacks is named in the panel instead."""
+    missing = []
+    series = []  # (line, time envelope, value envelope, x-y samples)
+    for line in panel.lines:
+        if line.source == "controller":
+            if line.column not in internals or not len(internals["time"]):
+                missing.append(line.column)
+                continue
+            x, y = envelope(internals["time"], internals[line.column])
+            sample = internals[line.column]
+        elif line.column in plant.envelopes:
+            x, y = plant[line.column]
+            sample = plant.samples[line.column]
+        else:
+            missing.append(line.column)
+            continue
+        series.append((line, x, y * line.scale, sample * line.scale))
+    if panel.xy:
+        if len(series) == 2:
+            ax.plot(series[0][3], series[1][3], linewidth=0.8, label="axle")
+            ax.plot(series[0][3][:1], series[1][3][:1], "o", markersize=4, label="start")
+            ax.set_aspect("equal", adjustable="datalim")
+            ax.set_xlabel("x [m]")
+    else:
+        for line, x, y, _ in series:
+            ax.plot(x, y, line.style, linewidth=0.8, label=line.label or line.column)
+    if missing:
+        ax.text(0.01, 0.95, f"not in the record: {', '.join(missing)}", transform=ax.transAxes, va="top", fontsize=8)
+    ax.set_ylabel(panel.ylabel)

@@ -1,0 +1,227 @@
+"""The run record: one folder per run that is readable however the run ended.
+
+    scenario.toml   the resolved scenario (load it again to repeat the run)
+    bus.blf         every CAN frame with its timestamp (.asc / .mf4 by log_format), and a
+                    marker per fault event (`marker`)
+    plant.csv       time, every FMU input, every output: one row per step
+    events.jsonl    {"time", "source", "name", "details"} per line
+    summary.json    written at the end (layout below)
+    report.png      written at the end (rig/report.py), unless report=False
+
+plant.csv follows the FMI cross-check CSV conventions (comma separated, a
+header of variable names, Booleans as 0/1, floats at repr precision) and is
+flushed at least once per simulated second, events.jsonl at every event, so a
+crash or Ctrl-C leaves both readable up to the last second. Used as a context
+manager, the record is closed (summary and report written, files closed) on
+any exit, with status "error" or "interrupted" when an exception ends the run.
+
+summary.json layout (the master's `close(summary)` dict is merged over it):
+    status        "completed" | "error" | "interrupted"
+    error         message of the exception that ended the run, or null
+    scenario, folder, started_utc, wall_time [s], sim_time [s] (last plant row)
+    rows, frames, events   how many of each were recorded
+    metrics       Metrics.summary() when a Metrics was given, else null
+    realtime      slot for the master: lateness statistics in realtime mode
+    faults        slot for the master: watchdog / drive error events seen
+    close_error   present only when closing a file failed (that file may be cut short)
+    report_error  present only when report.png could not be drawn
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import time
+from collections.abc import Mapping, Sequence
+from contextlib import ExitStack
+from datetime import datetime, timezone
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+import can
+import numpy as np
+import pyarrow as pa
+import pyarrow.csv as pacsv
+
+from rig.record.metrics import Metrics
+from rig.record.report import write_report
+from rig.scenario import Scenario, scenario_to_toml
+
+LOG_FORMATS = ("blf", "asc", "mf4")
+FLUSH_PERIOD = 1.0  # simulated seconds between flushes of plant.csv
+ROWS_PER_WRITE = 1000  # plant.csv rows buffered between writes
+_ROWS_ONLY = pacsv.WriteOptions(include_header=False, quoting_style="none")
+
+
+def run_folder(scenario_name: str, root: Path = Path("runs")) -> Path:
+    """A new folder name `root/<UTC YYYYmmdd-HHMMSS>-<scenario>`, suffixed -2, -3... if taken."""
+    stamp = datetime.now(timezone.utc).strftime("%Y%m%d-%H%M%S")
+    base = root / f"{stamp}-{re.sub(r'[^A-Za-z0-9_.-]+', '-', scenario_name)}"
+    folder, n = base, 1
+    while folder.exists():
+        n += 1
+        folder = base.with_name(f"{base.name}-{n}")
+    return folder
+
+
+class RunRecord:
+    """Writes one run's folder. `columns` are the plant.csv columns after `time` (FMU
+    inputs then outputs, as the master passes their values to `plant_row`)."""
+
+    def __init__(
+        self,
+        folder: Path,
+        scenario: Scenario,
+        columns: Sequence[str],
+        log_format: str | None = None,
+        metrics: Metrics | None = None,
+        report: bool = True,
+    ) -> None:
+        log_format = log_format or scenario.bus.log_format
+        if log_format not in LOG_FORMATS:
+            raise ValueError(f"log_format {log_format!r}: one of {LOG_FORMATS}")
+        self.folder = Path(folder)
+        self.folder.mkdir(parents=True, exist_ok=True)
+        if any(self.folder.iterdir()):
+            raise FileExistsError(f"{self.folder} is not empty: a run record needs a folder of its own")
+        self.scenario = scenario
+        self.metrics = metrics
+        self.report = report  # report.png at the end (a batch of runs, e.g. the fault matrix, may skip it)
+        self.columns = list(columns)
+        self._rows: list[list[float]] = []  # buffered rows, time first: one array per write
+        self.rows = self.frames = self.events = 0
+        self.sim_time: float | None = None
+        self._flushed_at = 0.0
+        self._started_utc = datetime.now(timezone.utc).isoformat(timespec="seconds")
+        self._started = time.monotonic()
+        self._summary: dict[str, Any] | None = None
+
+        with ExitStack() as files:  # on a failure here, what was opened is closed again
+            # The bus log first: its writer is the one that can be missing (mf4 needs asammdf).
+            self.bus_log_path = self.folder / f"bus.{log_format}"
+            self._bus_log = files.enter_context(can.Logger(str(self.bus_log_path)))
+            if scenario.rig.mode == "lockstep" and hasattr(self._bus_log, "log_event"):
+                # BLF and ASC writers time everything from their first object; a marker at t = 0
+                # makes the logged timestamps the simulated time itself.
+                self._bus_log.log_event("wiprig run start", 0.0)
+            (self.folder / "scenario.toml").write_text(scenario_to_toml(scenario))
+            self._csv = files.enter_context(open(self.folder / "plant.csv", "wb"))
+            self._csv.write((",".join(["time", *self.columns]) + "\n").encode())
+            self._csv.flush()
+            files.callback(self._write_rows)  # closing writes what is still buffered, first
+            self._events = files.enter_context(open(self.folder / "events.jsonl", "w"))
+            self._files = files.pop_all()
+        self._controller_columns: list[str] | None = None
+
+    # -- streaming -------------------------------------------------------------------------------
+
+    def plant_row(self, t: float, values: Sequence[float]) -> None:
+        """One row (Booleans as 0/1). Rows are buffered and written at least once per simulated
+        second: Arrow's C++ CSV writer formats floats (shortest round-trip, as repr) at a
+        quarter of the cost of Python's per-value repr, which at 1 kHz is a large part of a step."""
+        if len(values) != len(self.columns):
+            raise ValueError(f"plant_row: {len(values)} values for {len(self.columns)} columns")
+        self._rows.append([t, *values])
+        self.rows += 1
+        self.sim_time = t
+        if len(self._rows) == ROWS_PER_WRITE or t - self._flushed_at >= FLUSH_PERIOD:
+            self._write_rows()
+            self._flushed_at = t
+
+    def _write_rows(self) -> None:
+        if self._rows:
+            block = np.array(self._rows, dtype=float)
+            self._rows = []
+            table = pa.Table.from_arrays([pa.array(block[:, i]) for i in range(block.shape[1])],
+                                         names=["time", *self.columns])  # fmt: skip
+            pacsv.write_csv(table, self._csv, write_options=_ROWS_ONLY)
+            self._csv.flush()
+
+    def controller(self, t: float, name: str, values: Mapping[str, float]) -> None:
+        """The in-process controller's internals, streamed to controller.csv (columns from the
+        first sample: a law reports the same quantities every time)."""
+        if self._controller_columns is None:
+            self._controller_columns = list(values)
+            self._controller_csv = self._files.enter_context(open(self.folder / "controller.csv", "w"))
+            self._controller_csv.write(",".join(["time", *self._controller_columns]) + "\n")
+        cells = (repr(float(values[c])) if c in values else "" for c in self._controller_columns)
+        self._controller_csv.write(f"{float(t)!r},{','.join(cells)}\n")
+        if t - self._flushed_at >= FLUSH_PERIOD:
+            self._controller_csv.flush()
+
+    def frame(self, msg: can.Message) -> None:
+        self._bus_log.on_message_received(msg)
+        self.frames += 1
+
+    def marker(self, t: float, text: str) -> None:
+        """A marker in the bus log at t (BLF: a global marker, ASC: a comment line; MF4 has none),
+        so that a trace viewer shows the faults among the frames. ASCII only (python-can's BLF
+        writer encodes it so)."""
+        if hasattr(self._bus_log, "log_event"):
+            self._bus_log.log_event(text.encode("ascii", "replace").decode(), t)
+
+    def event(self, t: float, source: str, name: str, **details: Any) -> None:
+        line = {"time": t, "source": source, "name": name, "details": details}
+        self._events.write(json.dumps(line, default=_jsonable) + "\n")
+        self._events.flush()
+        self.events += 1
+
+    # -- ending ----------------------------------------------------------------------------------
+
+    def close(self, summary: dict[str, Any] | None = None) -> dict[str, Any]:
+        """Close the files, write summary.json and report.png; later calls return the first summary."""
+        if self._summary is not None:
+            return self._summary
+        try:
+            self._files.close()
+        except Exception as e:  # still write the summary, saying which file may be damaged
+            problem = f"{type(e).__name__}: {e}"
+        else:
+            problem = None
+        self._summary = {
+            "status": "completed",
+            "error": None,
+            "scenario": self.scenario.name,
+            "folder": str(self.folder),
+            "started_utc": self._started_utc,
+            "wall_time": time.monotonic() - self._started,
+            "sim_time": self.sim_time,
+            "rows": self.rows,
+            "frames": self.frames,
+            "events": self.events,
+            "metrics": self.metrics.summary() if self.metrics else None,
+            "realtime": None,
+            "faults": None,
+            **(summary or {}),
+        }
+        if problem:
+            self._summary["close_error"] = problem
+        self._write_summary()
+        if not self.report:
+            return self._summary
+        try:
+            write_report(self.folder, self.scenario, self.metrics)
+        except Exception as e:  # the record must survive a broken plot: say why it is missing
+            self._summary["report_error"] = f"{type(e).__name__}: {e}"
+            self._write_summary()
+        return self._summary
+
+    def __enter__(self) -> RunRecord:
+        return self
+
+    def __exit__(self, kind: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None) -> None:
+        if exc is None:
+            self.close()
+        else:
+            status = "interrupted" if isinstance(exc, KeyboardInterrupt) else "error"
+            self.close({"status": status, "error": f"{type(exc).__name__}: {exc}"})
+
+    def _write_summary(self) -> None:
+        text = json.dumps(self._summary, indent=2, default=_jsonable)
+        (self.folder / "summary.json").write_text(text + "\n")
+
+
+def _jsonable(obj: Any) -> Any:
+    """NumPy scalars and arrays as plain numbers and lists; anything else as its str()."""
+    return obj.tolist() if hasattr(obj, "tolist") else str(obj)

@@ -1,0 +1,179 @@
+"""A finished run as a test sees it, and assertions that read like requirements.
+
+    run.signal("alpha").after(2.0).stays_within(0.05)
+    run.frame("Get_Encoder_Estimates").arrives_every(0.005, tolerance=0.05)
+    run.drive("left").is_idle_within(0.15, after=3.0)
+
+A failing requirement says what was required, what happened, when, and where
+the record is, so the failure is readable without opening the files.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import can
+import cantools
+import numpy as np
+
+from can_dbc import DBC_DIR
+
+AXIS = {"left": 8, "right": 9}
+
+
+class RequirementError(AssertionError):
+    pass
+
+
+class Run:
+    """Signals by FMU name, frames by DBC message name, events and the summary of one record."""
+
+    def __init__(self, folder: Path) -> None:
+        self.folder = Path(folder)
+        self.summary: dict[str, Any] = json.loads((self.folder / "summary.json").read_text())
+
+    @functools.cached_property
+    def signals(self) -> dict[str, np.ndarray]:
+        data = np.genfromtxt(self.folder / "plant.csv", delimiter=",", names=True)
+        return {n: data[n] for n in data.dtype.names}
+
+    @functools.cached_property
+    def frames(self) -> dict[str, list[tuple[float, dict[str, float]]]]:
+        """Decoded data frames by message name (cantools and the project's DBC), in time order."""
+        db = cantools.database.Database()
+        for f in sorted(DBC_DIR.glob("*.dbc")):
+            db.add_dbc_file(f)
+        out: dict[str, list[tuple[float, dict[str, float]]]] = {}
+        log = next(self.folder.glob("bus.*"))
+        for msg in can.LogReader(str(log)):
+            if msg.is_error_frame or msg.is_remote_frame:
+                continue
+            try:
+                m = db.get_message_by_frame_id(msg.arbitration_id)
+                values = m.decode(msg.data, decode_choices=False)
+            except (KeyError, ValueError, cantools.database.DecodeError):
+                continue  # unknown or malformed: counted in the summary, not a signal
+            out.setdefault(m.name, []).append((msg.timestamp, values))
+        return out
+
+    @functools.cached_property
+    def events(self) -> list[dict[str, Any]]:
+        lines = (self.folder / "events.jsonl").read_text().splitlines()
+        return [json.loads(line) for line in lines if line.strip()]
+
+    def signal(self, name: str) -> SignalRequirement:
+        if name not in self.signals:
+            raise KeyError(f"no signal {name!r} in {self.folder / 'plant.csv'}; there are {sorted(self.signals)}")
+        return SignalRequirement(self, name, self.signals["time"], self.signals[name])
+
+    def frame(self, name: str) -> FrameRequirement:
+        """`name` is a DBC message name; a drive command name alone (Get_Encoder_Estimates) means both axes."""
+        names = [n for n in self.frames if n == name or n.split("_", 1)[-1] == name]
+        if not names:
+            raise RequirementError(f"frame {name} never appeared on the bus (record: {self.folder})")
+        return FrameRequirement(self, name, {n: self.frames[n] for n in names})
+
+    def drive(self, side: str) -> DriveRequirement:
+        return DriveRequirement(self, side, self.frames.get(f"Axis{AXIS[side]}_Heartbeat", []))
+
+    def fail(self, what: str) -> RequirementError:
+        return RequirementError(f"{what} (record: {self.folder})")
+
+
+@dataclass(frozen=True)
+class SignalRequirement:
+    run: Run
+    name: str
+    t: np.ndarray
+    y: np.ndarray
+    window: tuple[float, float] = (-np.inf, np.inf)
+
+    def after(self, t0: float) -> SignalRequirement:
+        return SignalRequirement(self.run, self.name, self.t, self.y, (t0, self.window[1]))
+
+    def between(self, t0: float, t1: float) -> SignalRequirement:
+        return SignalRequirement(self.run, self.name, self.t, self.y, (t0, t1))
+
+    def stays_within(self, bound: float, around: float = 0.0) -> None:
+        """|signal - around| <= bound over the window."""
+        t, y = self._windowed()
+        err = np.abs(y - around)
+        if len(err) and err.max() > bound:
+            i = int(np.argmax(err))
+            raise self.run.fail(
+                f"{self.name} must stay within {around:g} +/- {bound:g} {self._when()}, "
+                f"but was {y[i]:.6g} at t = {t[i]:.3f} s"
+            )
+
+    def tracks(self, reference: np.ndarray | float, bound: float) -> None:
+        """|signal - reference| <= bound over the window (reference sampled like the signal, or a constant)."""
+        t, y = self._windowed()
+        ref = np.broadcast_to(np.asarray(reference, dtype=float), self.y.shape)[self._mask()]
+        err = np.abs(y - ref)
+        if len(err) and err.max() > bound:
+            i = int(np.argmax(err))
+            raise self.run.fail(
+                f"{self.name} must track its reference within {bound:g} {self._when()}, "
+                f"but was {y[i]:.6g} against {ref[i]:.6g} at t = {t[i]:.3f} s"
+            )
+
+    def _mask(self) -> np.ndarray:
+        return (self.t >= self.window[0]) & (self.t <= self.window[1])
+
+    def _windowed(self) -> tuple[np.ndarray, np.ndarray]:
+        m = self._mask()
+        return self.t[m], self.y[m]
+
+    def _when(self) -> str:
+        t0, t1 = self.window
+        if np.isfinite(t0) and np.isfinite(t1):
+            return f"between {t0:g} s and {t1:g} s"
+        return f"after {t0:g} s" if np.isfinite(t0) else "over the whole run"
+
+
+@dataclass(frozen=True)
+class FrameRequirement:
+    run: Run
+    name: str
+    streams: dict[str, list[tuple[float, dict[str, float]]]]
+
+    def arrives_every(self, period: float, tolerance: float = 0.05) -> None:
+        """Every interval between consecutive frames within period * (1 +/- tolerance)."""
+        for name, frames in self.streams.items():
+            times = np.array([t for t, _ in frames])
+            gaps = np.diff(times)
+            bad = np.flatnonzero(np.abs(gaps - period) > tolerance * period)
+            if len(gaps) == 0 or len(bad):
+                i = int(bad[0]) if len(bad) else 0
+                got = f"{gaps[i] * 1e3:.3f} ms after the frame at t = {times[i]:.4f} s" if len(gaps) else "one frame"
+                raise self.run.fail(
+                    f"frame {name} must arrive every {period * 1e3:g} ms +/- {tolerance:.0%}, but came {got}"
+                )
+
+
+@dataclass(frozen=True)
+class DriveRequirement:
+    run: Run
+    side: str
+    heartbeats: list[tuple[float, dict[str, float]]]
+
+    def is_idle_within(self, delay: float, after: float) -> None:
+        """The drive reports IDLE (Heartbeat Axis_State 1) no later than `delay` after `after`."""
+        idle = self.run_db_idle()
+        late = [(t, v) for t, v in self.heartbeats if t >= after]
+        first = next((t for t, v in late if v["Axis_State"] == idle), None)
+        if first is None or first - after > delay:
+            seen = "never" if first is None else f"only at t = {first:.3f} s"
+            raise self.run.fail(
+                f"the {self.side} drive must be IDLE within {delay * 1e3:g} ms after t = {after:g} s, but was {seen}"
+            )
+
+    @staticmethod
+    def run_db_idle() -> int:
+        db = cantools.database.load_file(DBC_DIR / "odrive_cansimple.dbc")
+        choices = db.get_message_by_name("Axis8_Heartbeat").get_signal_by_name("Axis_State").choices
+        return next(int(k) for k, v in choices.items() if str(v) == "IDLE")

@@ -1,0 +1,121 @@
+"""pytest plugin: rig runs as ordinary pytest tests.
+
+    @pytest.mark.rig_scenario("default", "rig.duration=10")
+    def test_balances(rig_run):
+        run = rig_run()
+        run.signal("alpha").after(2.0).stays_within(0.05)
+
+The same test file runs on the virtual bus, on vcan0 or on a real adapter with
+hardware on it: `--rig-interface socketcan --rig-channel vcan0`,
+`--rig-controller external` (the device under test is already on the bus) or
+`--rig-controller "cmd:python -m controllers --interface socketcan --channel vcan0 {scenario}"`
+(a process started for each run; `{scenario}` becomes `--scenario NAME --set ...` with the
+test's scenario and overrides, for a controller that reads them as `python -m controllers` does). Each run's record path and summary figures
+are attached to the test report (JUnit XML properties); the records of failed
+tests are kept under `--rig-records` (default `rig-records/`).
+"""
+
+from __future__ import annotations
+
+import re
+import shlex
+import shutil
+import subprocess
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import pytest
+
+from rig.loop.run import run_scenario
+from rig.scenario import load_scenario
+from rig.testing.assertions import Run
+
+COMMAND_READY = 300.0  # s a controller process may take to say it is on the bus (imports in a slow guest)
+
+
+def pytest_addoption(parser: pytest.Parser) -> None:
+    g = parser.getgroup("wiprig", "wiprig rig runs")
+    g.addoption("--rig-interface", default=None, help="python-can interface for rig runs (default: the scenario's)")
+    g.addoption("--rig-channel", default=None, help="bus channel for rig runs (e.g. vcan0)")
+    g.addoption("--rig-mode", default=None, choices=["lockstep", "realtime"], help="rig mode for rig runs")
+    g.addoption("--rig-controller", default=None,
+                help="controller: a name (in-process), 'external', or 'cmd:COMMAND' started for each run")  # fmt: skip
+    g.addoption("--rig-records", default="rig-records", help="where the records of failed tests are kept")
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    config.addinivalue_line("markers", "rig_scenario(name, *overrides): the scenario that rig_run runs")
+
+
+@pytest.fixture
+def rig_run(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Callable[..., Run]]:
+    """rig_run(scenario=None, *overrides) -> Run: runs the scenario (default: the test's
+    rig_scenario marker) with the command line's bus, mode and controller."""
+    opt = request.config.getoption
+    marker = request.node.get_closest_marker("rig_scenario")
+    runs: list[Path] = []
+
+    def run(scenario: str | Path | None = None, *overrides: str) -> Run:
+        name = scenario or (marker.args[0] if marker else "default")
+        given = [*(marker.args[1:] if marker and scenario is None else ()), *overrides]
+        cli = [f"bus.interface={opt('--rig-interface')!r}"] if opt("--rig-interface") else []
+        cli += [f"bus.channel={opt('--rig-channel')!r}"] if opt("--rig-channel") else []
+        cli += [f"rig.mode={opt('--rig-mode')!r}"] if opt("--rig-mode") else []
+        s = load_scenario(name, [*given, *cli])
+        folder = tmp_path / f"run{len(runs)}"
+        controller = opt("--rig-controller")
+        proc = None
+        if controller and controller.startswith("cmd:"):
+            scenario_args = " ".join(shlex.quote(a) for a in ["--scenario", str(name), *sum((["--set", o] for o in given), [])])
+            proc = start_controller(shlex.split(controller[4:].replace("{scenario}", scenario_args)))
+            controller = "external"
+        try:
+            result = run_scenario(s, controller=controller, out=folder)
+        finally:
+            if proc is not None:
+                proc.terminate()
+                proc.wait(timeout=10)
+        runs.append(result.folder)
+        _attach(request, len(runs) - 1, result.folder, result.summary)
+        return Run(result.folder)
+
+    yield run
+    report = getattr(request.node, "rig_report_call", None)
+    if report is not None and report.failed:
+        keep = Path(opt("--rig-records")) / re.sub(r"[^\w.-]+", "_", request.node.nodeid)
+        for i, folder in enumerate(runs):
+            shutil.copytree(folder, keep / f"run{i}", dirs_exist_ok=True)
+        request.node.user_properties.append(("rig_records_kept", str(keep)))
+
+
+@pytest.hookimpl(wrapper=True, tryfirst=True)
+def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo) -> Iterator[None]:
+    report = yield
+    if report.when == "call":
+        item.rig_report_call = report  # type: ignore[attr-defined]
+    return report
+
+
+def start_controller(command: list[str]) -> subprocess.Popen:
+    """Start a controller process and wait until it says it is on the bus (`python -m controllers`
+    prints "controller <name> on <interface>:<channel>"), so the run does not start without it."""
+    proc = subprocess.Popen(command, stdout=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + COMMAND_READY
+    while time.monotonic() < deadline:
+        line = proc.stdout.readline()
+        if line.startswith("controller "):
+            return proc
+        if not line and proc.poll() is not None:
+            raise RuntimeError(f"controller command {command} exited with {proc.returncode} before it was ready")
+    proc.kill()
+    raise RuntimeError(f"controller command {command} was not ready within {COMMAND_READY:g} s")
+
+
+def _attach(request: pytest.FixtureRequest, i: int, folder: Path, summary: dict) -> None:
+    m = summary.get("metrics") or {}
+    props = {"record": str(folder), "status": summary["status"], "fell": m.get("fell"),
+             "tilt_max": m.get("tilt", {}).get("max"), "bus_load_worst": m.get("bus", {}).get("load_worst"),
+             "real_time_factor": summary.get("real_time_factor")}  # fmt: skip
+    for key, value in props.items():
+        request.node.user_properties.append((f"rig_run{i}_{key}", value))

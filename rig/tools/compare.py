@@ -1,0 +1,245 @@
+"""`wiprig compare`: every controller on the same scenarios, one Markdown table and one figure.
+
+Each (scenario, controller) pair is a full rig run over the bus, recorded under
+DIR/runs/<scenario>--<controller>/, then scored from its plant.csv alone, so the
+figures mean the same for every law (a law's own internals differ). A run that
+falls, stops with an error or cannot even start is a row of the table, not a crash:
+comparing controllers is mostly about the ones that fail.
+
+A scenario's `[controller] params` belong to the scenario's own controller; another
+law runs with TUNINGS (its rig tuning, where its defaults cannot run at 200 Hz) and
+the scenario's `model` (what the controller believes of the plant), if any.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import traceback
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+from rig.loop.run import SETTLING_TIME, run_scenario
+from rig.record.report import distance, read_csv, references
+from rig.scenario import Scenario, load_scenario
+
+CONTROLLERS = ("lqr", "pid", "li-zhang", "dao")
+SCENARIOS = ("default", "li-zhang-2010", "dao-2019")
+TILT_BAND = 0.02  # rad: the tilt settling time is when |alpha| enters this band for good
+# Law parameters for a law run on a scenario written for another: Li & Zhang's published gains
+# diverge at 200 Hz (controllers/li_zhang.py, "Sampling"), so it runs its AT_200HZ retune.
+TUNINGS: dict[str, dict[str, Any]] = {"li-zhang": {"Kp": [200.0, 30.0], "Lambda1": [5.0, 1.0], "boundary_layer": 0.2}}
+PLANT_COLUMNS = ("time", "alpha", "theta", "v", "phi_L", "phi_R", "tau_L", "tau_R", "friction_use", "slipping", "fallen")
+
+
+@dataclass
+class Score:
+    """One run's row. Tilt figures span the whole run (a paper's initial lean counts); tracking
+    errors are RMS after SETTLING_TIME, as in summary.json."""
+
+    scenario: str
+    controller: str
+    status: str
+    folder: Path | None = None
+    error: str | None = None
+    fall_time: float | None = None
+    figures: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def fell(self) -> bool:
+        return self.fall_time is not None
+
+
+# (key, Markdown header, format) of the figures, in table order
+FIGURES = (
+    ("tilt_max", "max tilt [rad]", ".4f"),
+    ("tilt_rms", "RMS tilt [rad]", ".4f"),
+    ("tilt_settling", f"tilt settling [s] (tilt under {TILT_BAND} rad)", ".2f"),
+    ("heading_rms", "RMS heading err [rad]", ".4f"),
+    ("velocity_rms", "RMS velocity err [m/s]", ".4f"),
+    ("position_rms", "RMS position err [m]", ".4f"),
+    ("effort", "effort [N^2 m^2 s]", ".1f"),
+    ("torque_peak", "peak torque [N m]", ".2f"),
+    ("friction_peak", "peak friction use", ".3f"),
+    ("slip_events", "slip events", ".0f"),
+)
+
+
+def settling_time(t: np.ndarray, y: np.ndarray, band: float) -> float:
+    """The first time after which |y| stays under band: 0 if it always does, inf if it ends outside."""
+    outside = np.flatnonzero(np.abs(y) >= band)
+    if len(outside) == 0:
+        return 0.0
+    last = outside[-1]
+    return math.inf if last == len(t) - 1 else float(t[last + 1])
+
+
+def score_record(folder: Path, scenario: Scenario) -> dict[str, float]:
+    """The table's figures from a record's plant.csv (the scenario gives the references and r)."""
+    p = read_csv(folder / "plant.csv", PLANT_COLUMNS)
+    t = p["time"]
+    if len(t) < 2:
+        return {}
+    dt = np.diff(t, prepend=t[0])  # each sample over the time since the previous one, as rig.metrics
+    ref = references(t, scenario)
+    late = t >= SETTLING_TIME
+
+    def rms(x: np.ndarray, mask: np.ndarray | None = None) -> float:
+        w = dt if mask is None else dt * mask
+        return math.sqrt(float(np.sum(w * x**2) / np.sum(w))) if np.sum(w) > 0 else math.nan
+
+    heading = np.remainder(p["theta"] - ref[:, 2] + math.pi, 2 * math.pi) - math.pi
+    slipping = p["slipping"] > 0.5
+    fallen = p["fallen"] > 0.5
+    return {
+        "tilt_max": float(np.max(np.abs(p["alpha"]))),
+        "tilt_rms": rms(p["alpha"]),
+        "tilt_settling": math.inf if fallen.any() else settling_time(t, p["alpha"], TILT_BAND),
+        "heading_rms": rms(heading, late),
+        "velocity_rms": rms(p["v"] - ref[:, 1], late),
+        "position_rms": rms(distance(p, scenario) - ref[:, 0], late),
+        "effort": float(np.sum(dt * (p["tau_L"] ** 2 + p["tau_R"] ** 2))),
+        "torque_peak": float(max(np.max(np.abs(p["tau_L"])), np.max(np.abs(p["tau_R"])))),
+        "friction_peak": float(np.max(p["friction_use"])),
+        "slip_events": float(np.count_nonzero(slipping[1:] & ~slipping[:-1]) + slipping[0]),
+    }
+
+
+def with_controller(scenario: Scenario, name: str, duration: float | None = None, faults: Sequence[Any] = ()) -> Scenario:
+    """`scenario` run by `name`: its own params if it is the scenario's controller, else TUNINGS
+    plus the scenario's model; telemetry off (a comparison publishes nothing); `faults` (rig.faults.catalogue
+    entries) added to the scenario's own."""
+    doc = scenario.model_dump()
+    params = doc["controller"]["params"]
+    if name != scenario.controller.name:
+        params = {**TUNINGS.get(name, {}), **({"model": params["model"]} if "model" in params else {})}
+    doc["controller"] |= {"name": name, "params": params}
+    doc["rig"] |= {"telemetry": False, **({"duration": duration} if duration else {})}
+    doc["fault"] = [*doc["fault"], *(f.model_dump() for f in faults)]
+    return Scenario.model_validate(doc)
+
+
+def run_and_score(base: Scenario, name: str, folder: Path, duration: float | None = None, faults: Sequence[Any] = (),
+                  report: bool = True) -> Score:  # fmt: skip
+    """One rig run of `base` by controller `name` (with `faults`), recorded in `folder` and scored.
+    A run that falls, fails or cannot even start is a Score, not an exception: comparing
+    controllers is mostly about the ones that fail."""
+    score = Score(base.name, name, "error", folder)
+    try:
+        scenario = with_controller(base, name, duration, faults)
+        result = run_scenario(scenario, controller=name, out=folder, report=report)
+        metrics = result.summary.get("metrics") or {}
+        score.status, score.error = result.summary["status"], result.summary.get("error")
+        score.fall_time = metrics.get("fall_time")
+        score.figures = score_record(folder, scenario)
+    except Exception as e:  # noqa: BLE001 - a law that cannot start (bad params, no design) is a result
+        score.error = f"{type(e).__name__}: {e}"
+        folder.mkdir(parents=True, exist_ok=True)
+        (folder / "error.txt").write_text(traceback.format_exc())
+        if (folder / "plant.csv").is_file():
+            score.figures = score_record(folder, base)
+    return score
+
+
+def compare(
+    scenarios: Sequence[str] = SCENARIOS,
+    controllers: Sequence[str] = CONTROLLERS,
+    out: Path = Path("compare"),
+    duration: float | None = None,
+    progress: bool = False,
+) -> list[Score]:
+    """Run every controller on every scenario; write out/compare.md, out/compare.png, out/runs/."""
+    out = Path(out)
+    scores = []
+    for scenario_name in scenarios:
+        base = load_scenario(scenario_name)
+        for name in controllers:
+            score = run_and_score(base, name, out / "runs" / f"{base.name}--{name}", duration)
+            if progress:
+                print(f"{score.scenario} / {score.controller}: {outcome(score)}", flush=True)
+            scores.append(score)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "compare.md").write_text(markdown_table(scores))
+    plot_scores(scores, out / "compare.png")
+    return scores
+
+
+def outcome(score: Score, up: str = "stayed up") -> str:
+    """`up`, fell at T s, or the status and error of a run that did not complete."""
+    if score.fell:
+        return f"fell at {score.fall_time:.2f} s"
+    if score.status != "completed":
+        return f"{score.status}: {score.error}"
+    return up
+
+
+def _cell(value: float | None, fmt: str) -> str:
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return "-"
+    return "never" if math.isinf(value) else format(value, fmt)
+
+
+def markdown_table(scores: Sequence[Score]) -> str:
+    """One row per run; a failed run keeps its row with what could be measured."""
+    header = ["scenario", "controller", "outcome", *(h for _, h, _ in FIGURES)]
+    lines = [
+        (
+            f"Tilt over the whole run; tracking errors RMS after {SETTLING_TIME:g} s; position error s - s_ref "
+            "(s from the wheel angles, as the controllers estimate it); effort = integral of tau_L^2 + tau_R^2."
+        ),
+        "",
+        "| " + " | ".join(header) + " |",
+        "|" + "|".join("---" for _ in header) + "|",
+    ]
+    for s in scores:
+        cells = [s.scenario, s.controller, outcome(s).replace("|", "/")]
+        cells += [_cell(s.figures.get(key), fmt) for key, _, fmt in FIGURES]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+PLOTTED = ("tilt_max", "tilt_settling", "heading_rms", "position_rms", "effort", "torque_peak", "friction_peak", "velocity_rms")
+
+
+def plot_scores(scores: Sequence[Score], path: Path) -> Path:
+    """Small multiples, one per figure: bars grouped by scenario, one colour per controller, log
+    scale (the laws differ by orders of magnitude); a fall or an error is an x instead of a bar."""
+    scenarios = list(dict.fromkeys(s.scenario for s in scores))
+    controllers = list(dict.fromkeys(s.controller for s in scores))
+    by_pair = {(s.scenario, s.controller): s for s in scores}
+    fig = Figure(figsize=(12, 2.6 * math.ceil(len(PLOTTED) / 2)), layout="constrained")
+    FigureCanvasAgg(fig)
+    fig.suptitle("controllers compared on the rig (x: fell, failed or never settled; log scale)")
+    axes = fig.subplots(math.ceil(len(PLOTTED) / 2), 2).ravel()
+    width = 0.8 / max(len(controllers), 1)
+    headers = {key: h for key, h, _ in FIGURES}
+    for ax, key in zip(axes, PLOTTED):
+        for j, name in enumerate(controllers):
+            xs, heights, failed = [], [], []
+            for i, scenario in enumerate(scenarios):
+                s = by_pair.get((scenario, name))
+                x = i + (j - (len(controllers) - 1) / 2) * width
+                value = s.figures.get(key, math.nan) if s else math.nan
+                if s is None or s.fell or s.status != "completed" or not math.isfinite(value):
+                    failed.append(x)
+                else:
+                    xs.append(x)
+                    heights.append(max(value, 1e-6))
+            ax.bar(xs, heights, width, label=name, color=f"C{j}")
+            ax.plot(failed, [1e-6] * len(failed), "x", color=f"C{j}", markersize=8, markeredgewidth=2)
+        ax.set_yscale("log")
+        ax.set_xticks(range(len(scenarios)), scenarios, fontsize=8)
+        ax.set_title(headers[key], fontsize=9)
+        ax.grid(True, axis="y", linewidth=0.3)
+    for ax in axes[len(PLOTTED) :]:
+        ax.set_visible(False)
+    axes[0].legend(fontsize=8)
+    fig.savefig(path, dpi=100)
+    return path
