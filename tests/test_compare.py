@@ -9,8 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from rig.cli.compare import register
 from rig.scenario import SCENARIOS, load_scenario
-from rig.tools.compare import FIGURES, compare, register, settling_time, with_controller
+from rig.tools.compare import FIGURES, compare, settling_time, with_controller
 
 
 def test_a_quick_compare_writes_a_row_per_run_and_the_figure(tmp_path: Path) -> None:

@@ -15,7 +15,6 @@ import can
 import numpy as np
 import pytest
 from can.io import blf
-from rig.scenario import with_faults
 from test_rig import decode_log, read_plant
 from test_rig_telemetry import collect, plain_session
 
@@ -28,8 +27,8 @@ from rig.faults.catalogue import (
 )
 from rig.faults.matrix import fault_set
 from rig.loop.run import RunResult, run_scenario
-from rig.scenario import Scenario, load_scenario
-from rig.telemetry.publisher import TelemetryConfig
+from rig.scenario import Scenario, load_scenario, with_faults
+from rig.telemetry import TelemetryConfig
 
 IDLE, CLOSED_LOOP = 1, 8
 BASE_PORT = 27547  # away from the other telemetry tests' ports

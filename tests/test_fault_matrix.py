@@ -7,17 +7,17 @@ import math
 from pathlib import Path
 
 import pytest
-from rig.cli import main
 
+from controllers.laws import LAWS
+from rig.cli import main
+from rig.cli.fault_matrix import register
 from rig.faults.catalogue import KINDS, FaultError, format_fault, parse_fault
 from rig.faults.matrix import (
     BASELINE,
     fault_matrix,
     fault_set,
-    register,
     worst_degradation,
 )
-from rig.tools.compare import CONTROLLERS
 
 
 def table(path: Path) -> dict[str, dict[str, str]]:
@@ -98,6 +98,6 @@ def test_cli_registration() -> None:
     args = p.parse_args(["fault-matrix", "--controllers", "pid", "dao", "--fault", "estop:t=1", "--duration", "3",
                          "--out", "x"])  # fmt: skip
     assert (args.controllers, args.fault, args.duration, args.out) == (["pid", "dao"], ["estop:t=1"], 3.0, Path("x"))
-    assert p.parse_args(["fault-matrix"]).controllers == list(CONTROLLERS)
+    assert p.parse_args(["fault-matrix"]).controllers == list(LAWS)
     with pytest.raises(SystemExit):
         p.parse_args(["fault-matrix", "--controllers", "nonesuch"])

@@ -15,7 +15,7 @@ import zenoh
 
 from rig.loop.run import run_scenario
 from rig.scenario import load_scenario
-from rig.telemetry.publisher import TelemetryConfig
+from rig.telemetry import TelemetryConfig
 
 BASE_PORT = 27447  # away from the default 7447 and from tests/test_telemetry.py's range
 WALL_CLOCK = {"wall_time", "real_time_factor", "started_utc", "folder", "telemetry"}
@@ -149,7 +149,7 @@ def test_telemetry_changes_nothing_about_the_run(plant_fmu2, tmp_path):
 
 
 def test_no_default_sends_beyond_loopback():
-    from rig.telemetry.publisher import config_endpoints, config_json
+    from rig.telemetry import config_endpoints, config_json
 
     resolved = config_json(TelemetryConfig())
     assert resolved["scouting"]["multicast"]["enabled"] is False

@@ -29,7 +29,7 @@ import pytest
 
 jsonschema = pytest.importorskip("jsonschema")
 
-from rig.telemetry.publisher import (
+from rig.telemetry import (
     NullTelemetry,
     Telemetry,
     TelemetryConfig,
@@ -52,7 +52,7 @@ ENV = {**os.environ, "PYTHONPATH": str(ROOT), "RUST_LOG": os.environ.get("RUST_L
 PUBLISHER = textwrap.dedent(
     r"""
     import json, math, statistics, sys, time
-    from rig.telemetry.publisher import Telemetry, TelemetryConfig
+    from rig.telemetry import Telemetry, TelemetryConfig
 
     a = json.loads(sys.argv[1])
     tel = Telemetry.open(TelemetryConfig(**a["cfg"]), a["rig"], a["scenario"])
@@ -572,7 +572,7 @@ def test_port_taken_picks_the_next_free_one() -> None:
 NODE = textwrap.dedent(
     r"""
     import json, sys, time
-    from rig.telemetry.publisher import Telemetry, TelemetryConfig
+    from rig.telemetry import Telemetry, TelemetryConfig
 
     a = json.loads(sys.argv[1])
     tel = Telemetry.open(TelemetryConfig(listen=[a["listen"]], connect=[a["connect"]]), a["rig"], role="node")
@@ -711,7 +711,8 @@ def test_close_sends_run_end_once() -> None:
 def test_register_adds_the_subcommand() -> None:
     import argparse
 
-    from rig.telemetry.watch import register, run
+    from rig.cli.telemetry import register
+    from rig.telemetry.watch import run
 
     p = argparse.ArgumentParser(prog="wiprig")
     register(p.add_subparsers(dest="command", required=True))

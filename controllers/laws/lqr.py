@@ -8,7 +8,6 @@ so they follow whatever robot the scenario describes.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
 
 import numpy as np
 from scipy.linalg import expm, solve_discrete_are

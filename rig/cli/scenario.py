@@ -21,7 +21,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _scenario(args: argparse.Namespace) -> int:
-    from rig.scenario import list_scenarios, load_scenario, scenario_to_toml, with_faults
+    from rig.scenario import (
+        list_scenarios,
+        load_scenario,
+        scenario_to_toml,
+        with_faults,
+    )
 
     if args.list:
         print("\n".join(list_scenarios()))

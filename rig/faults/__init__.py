@@ -6,6 +6,12 @@ runs every controller against a set of them (`sets/`).
 """
 
 from rig.errors import FaultError
-from rig.faults.catalogue import Fault, FaultInjector, format_fault, parse_fault, validate_fault
+from rig.faults.catalogue import (
+    Fault,
+    FaultInjector,
+    format_fault,
+    parse_fault,
+    validate_fault,
+)
 
 __all__ = ["Fault", "FaultError", "FaultInjector", "format_fault", "parse_fault", "validate_fault"]

@@ -13,19 +13,18 @@ kind; `fault_set` reads any file of scenario-style `[[fault]]` tables.
 
 from __future__ import annotations
 
-import argparse
 import math
 import re
-import sys
 import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from controllers.laws import LAWS, ControllerError
 from rig.faults.catalogue import FaultError, format_fault, parse_fault, validate_fault
 from rig.scenario import Scenario, load_scenario
-from rig.tools.compare import CONTROLLERS, FIGURES, Score, outcome, run_and_score
+from rig.tools.compare import FIGURES, Score, outcome, run_and_score
 
 STANDARD_FAULTS = Path(__file__).resolve().parent / "sets" / "standard.toml"
 DURATION = 8.0  # [s] of every run: the standard faults start at 3 s
@@ -120,7 +119,7 @@ class Matrix:
 
 def fault_matrix(
     scenario: str | Path = "default",
-    controllers: Sequence[str] = CONTROLLERS,
+    controllers: Sequence[str] = tuple(LAWS),
     faults: Sequence[Any] | None = None,
     out: Path = Path("fault-matrix"),
     duration: float = DURATION,
@@ -131,9 +130,9 @@ def fault_matrix(
     records under out/runs/ (without report.png: a matrix is a few hundred runs)."""
     out = Path(out)
     entries = [parse_fault(f) if isinstance(f, str) else f for f in (fault_set() if faults is None else faults)]
-    unknown = [c for c in controllers if c not in CONTROLLERS]
+    unknown = [c for c in controllers if c not in LAWS]
     if unknown or not controllers:
-        raise ValueError(f"controllers {unknown or list(controllers)}: choose from {list(CONTROLLERS)}")
+        raise ControllerError(f"controllers {unknown or list(controllers)}: choose from {list(LAWS)}")
     if not entries:
         raise FaultError("fault matrix: no faults to run")
     base = load_scenario(scenario, ["rig.mode='lockstep'", f"rig.duration={duration!r}"])

@@ -23,7 +23,6 @@ import platform
 import re
 import shlex
 import subprocess
-import sys
 import tempfile
 import zipfile
 from dataclasses import dataclass

@@ -14,16 +14,11 @@ touching this module.
 
 from __future__ import annotations
 
-import difflib
 import functools
 import math
-import tomllib
-from bisect import bisect_right
-from collections.abc import Callable, Iterable, Sequence
-from pathlib import Path
-from typing import Annotated, Any, Literal, NamedTuple
+from collections.abc import Callable, Sequence
+from typing import Annotated, Any, Literal
 
-import tomli_w
 from pydantic import (
     BaseModel,
     ConfigDict,
@@ -33,14 +28,12 @@ from pydantic import (
     PositiveFloat,
     PositiveInt,
     PrivateAttr,
-    ValidationError,
     create_model,
     model_validator,
 )
 
 from controllers.laws import LAWS
 from controllers.reference import Reference, ReferenceProfile
-from rig.errors import ScenarioError
 from rig.faults.catalogue import Fault
 from rig.plant.resources import variables_path
 from rig.plant.variables import ModelInfo, load_model_info

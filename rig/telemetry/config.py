@@ -13,7 +13,7 @@ import json
 import socket
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import zenoh
 

@@ -59,15 +59,11 @@ and does nothing, for runs without telemetry.
 
 from __future__ import annotations
 
-import json
 import math
-import socket
 import threading
 import tomllib
 from collections import Counter
 from collections.abc import Mapping
-from dataclasses import dataclass, field, replace
-from pathlib import Path
 from typing import Any, Literal, Self
 
 import orjson

@@ -63,7 +63,7 @@ def session_config(args: argparse.Namespace) -> Any:
     """The Zenoh config: no listening, connect to --connect, multicast off (or the file's own rules)."""
     import zenoh
 
-    from rig.telemetry.publisher import TelemetryConfig, zenoh_config
+    from rig.telemetry.config import TelemetryConfig, zenoh_config
 
     file = args.zenoh_config
     connect = list(args.connect) if args.connect else ([] if file else [DEFAULT_CONNECT])
@@ -118,7 +118,8 @@ def run(args: argparse.Namespace) -> int:
         print(args.record)
         return 0
     if args.rig is not None:
-        from rig.telemetry.publisher import TelemetryError, key_chunk
+        from rig.errors import TelemetryError
+        from rig.telemetry.config import key_chunk
 
         try:
             key_chunk(args.rig, "rig id")

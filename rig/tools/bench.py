@@ -28,7 +28,6 @@ The bench reports and exits 0; `--check` makes a missed target exit 1.
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import platform
@@ -40,7 +39,7 @@ import sys
 import tempfile
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -60,7 +59,7 @@ from rig.loop.run import run_scenario
 from rig.plant.fmu import INPUTS, Plant
 from rig.plant.resources import fmu_path
 from rig.scenario import Scenario, load_scenario
-from rig.telemetry.publisher import TelemetryError
+from rig.errors import TelemetryError
 
 SWEEP_RATES = (100, 200, 500)  # Hz: control, IMU and encoder feedback together
 TELEMETRY_OFF = "rig.telemetry=false"

@@ -13,9 +13,7 @@ the scenario's `model` (what the controller believes of the plant), if any.
 
 from __future__ import annotations
 
-import argparse
 import math
-import sys
 import traceback
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -26,11 +24,11 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from controllers.laws import LAWS
 from rig.loop.run import SETTLING_TIME, run_scenario
 from rig.record.report import distance, read_csv, references
 from rig.scenario import Scenario, load_scenario
 
-CONTROLLERS = ("lqr", "pid", "li-zhang", "dao")
 SCENARIOS = ("default", "li-zhang-2010", "dao-2019")
 TILT_BAND = 0.02  # rad: the tilt settling time is when |alpha| enters this band for good
 # Law parameters for a law run on a scenario written for another: Li & Zhang's published gains
@@ -150,7 +148,7 @@ def run_and_score(base: Scenario, name: str, folder: Path, duration: float | Non
 
 def compare(
     scenarios: Sequence[str] = SCENARIOS,
-    controllers: Sequence[str] = CONTROLLERS,
+    controllers: Sequence[str] = tuple(LAWS),
     out: Path = Path("compare"),
     duration: float | None = None,
     progress: bool = False,
