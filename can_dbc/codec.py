@@ -10,6 +10,7 @@ and type, so nothing about a frame's layout is restated in Python.
 from __future__ import annotations
 
 import functools
+import re
 import struct
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
@@ -216,6 +217,10 @@ def _bit_field(message: Message, s: Signal) -> tuple[int, int]:
     return s.start // 8, shift
 
 
+_HEARTBEAT = re.compile(r"Axis(\d+)_Heartbeat")
+_DRIVE_SIDES = {"ODrive_L": "left", "ODrive_R": "right"}  # the DBC's node names (BU_)
+
+
 class RigDatabase:
     """All messages of the rig, by name and by ID, across the DBC files.
 
@@ -240,6 +245,18 @@ class RigDatabase:
     @property
     def messages(self) -> list[Message]:
         return list(self._by_name.values())
+
+    def drive_nodes(self) -> dict[str, int]:
+        """The wheel drives' CANSimple node ids by side, {"left": 8, "right": 9}, read from the DBC:
+        the node `ODrive_L` / `ODrive_R` that sends `Axis<node id>_Heartbeat`."""
+        nodes: dict[str, int] = {}
+        for m in self._by_name.values():
+            match = _HEARTBEAT.fullmatch(m.name)
+            if match and m.senders and m.senders[0] in _DRIVE_SIDES:
+                nodes[_DRIVE_SIDES[m.senders[0]]] = int(match.group(1))
+        if set(nodes) != set(_DRIVE_SIDES.values()):
+            raise DatabaseError(f"the DBC names drive nodes for {sorted(nodes)}, not both {sorted(_DRIVE_SIDES.values())}")
+        return {side: nodes[side] for side in ("left", "right")}
 
     def message(self, name: str) -> Message:
         return self._by_name[name]

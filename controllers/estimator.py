@@ -44,7 +44,6 @@ class ImuSample:
 class WheelEncoder:
     position: float = 0.0  # turns, relative to the body
     velocity: float = 0.0  # turns/s, relative to the body
-    fresh: bool = False
 
 
 @dataclass

@@ -19,14 +19,13 @@ from collections.abc import Callable
 from typing import Any
 
 import can
-import numpy as np
 
 from can_dbc.codec import Frame, RigDatabase, rig_database
 from controllers.estimator import ImuSample, StateEstimator, WheelEncoder
 from controllers.laws import ControlLaw
 from controllers.reference import Reference
 
-AXES = {"left": 8, "right": 9}
+AXES = rig_database().drive_nodes()  # {"left": 8, "right": 9}, from the DBC
 REARM_INTERVAL = 0.1  # s between re-arm attempts of a drive that dropped out
 INTERNALS_PERIOD = 0.02  # s of sample time between published controller internals
 
@@ -64,8 +63,6 @@ class ControllerNode:
         self.axis_state = {side: 0 for side in AXES}
         self.events: list[tuple[float, str, dict]] = []
         self.counters: Counter[str] = Counter()
-        self.last_state: np.ndarray | None = None
-        self.last_torque = (0.0, 0.0)
         self.sending = True
         self.stop_sending_at = stop_sending_at  # IMU sample time of a simulated crash: silent from then on
         self.telemetry = telemetry
@@ -193,7 +190,7 @@ class ControllerNode:
     def _encoder_handler(self, side: str) -> Callable[[dict, float], None]:
         def on_encoder(v: dict, now: float) -> None:
             enc = self.encoders[side]
-            enc.position, enc.velocity, enc.fresh = v["Pos_Estimate"], v["Vel_Estimate"], True
+            enc.position, enc.velocity = v["Pos_Estimate"], v["Vel_Estimate"]
 
         return on_encoder
 
@@ -226,7 +223,6 @@ class ControllerNode:
         tau = self.law.control(x, self.reference(sample.sample_time))
         lim = self.torque_limit
         tau_L, tau_R = (min(max(float(t), -lim), lim) for t in tau)
-        self.last_state, self.last_torque = x, (tau_L, tau_R)
         self._send(AXES["left"], "Set_Input_Torque", {"Input_Torque": tau_L})
         self._send(AXES["right"], "Set_Input_Torque", {"Input_Torque": tau_R})
         if self.telemetry is not None and sample.sample_time >= self._next_internals:

@@ -18,7 +18,7 @@ RATES = ("bare_steps_per_s", "peer_rtf", "rig_rtf", "rig_vs_peer", "bus_floor_rt
 
 @pytest.fixture(scope="module")
 def bench(plant_fmu2) -> dict:
-    p = subprocess.run([sys.executable, "-m", "rig.tools.bench", "--quick", "--json"],
+    p = subprocess.run([sys.executable, "-m", "rig.cli", "bench", "--quick", "--json"],
                        capture_output=True, text=True, timeout=900, check=False)  # fmt: skip
     assert p.returncode == 0, p.stderr[-3000:]
     return json.loads(p.stdout)

@@ -154,4 +154,4 @@ def test_no_default_sends_beyond_loopback():
     resolved = config_json(TelemetryConfig())
     assert resolved["scouting"]["multicast"]["enabled"] is False
     assert config_endpoints(resolved) == ["tcp/127.0.0.1:7447"]
-    assert Path(__file__).parent.joinpath("..", "rig", "scenarios", "default.toml").resolve().read_text().count("telemetry = true") == 1
+    assert Path(__file__).parent.joinpath("..", "rig", "scenario", "library", "default.toml").resolve().read_text().count("telemetry = true") == 1

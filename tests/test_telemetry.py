@@ -625,7 +625,7 @@ class _Rig:
 
 
 def _cli(*args: str, timeout: float = 60) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "rig.telemetry.watch", *args], cwd=ROOT, env=ENV, text=True,
+    return subprocess.run([sys.executable, "-m", "rig.cli", "telemetry", *args], cwd=ROOT, env=ENV, text=True,
                           capture_output=True, timeout=timeout, check=False)  # fmt: skip
 
 
@@ -672,7 +672,7 @@ def test_cli_once_query_record_and_a_node(tmp_path: Path, schemas: dict[str, Any
         finally:
             _stop(node)
 
-        end = subprocess.Popen([sys.executable, "-m", "rig.telemetry.watch", "--connect", ep, "--record",
+        end = subprocess.Popen([sys.executable, "-m", "rig.cli", "telemetry", "--connect", ep, "--record",
                                 str(tmp_path / "end.csv"), "--exit-on-end", "--refresh", "2"], cwd=ROOT, env=ENV,
                                text=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE)  # fmt: skip
         time.sleep(3)

@@ -15,7 +15,6 @@ from collections.abc import Mapping
 import numpy as np
 
 STATE = ("s", "v", "alpha", "alpha_dot", "theta", "omega")
-INPUT = ("tau_L", "tau_R")
 
 DEFAULTS = {
     "m_body": 10.0, "l_com": 1.0, "I_body_pitch": 1.0, "I_body_roll": 0.0, "I_body_yaw": 0.0,

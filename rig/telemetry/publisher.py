@@ -73,6 +73,7 @@ from rig.errors import TelemetryError
 from rig.telemetry.config import (
     KEY_PREFIX,
     TelemetryConfig,
+    key_chunk,
     open_session,
 )
 

@@ -53,13 +53,12 @@ from can_dbc.bus import open_bus
 from can_dbc.codec import Frame, rig_database
 from controllers.laws.on_truth import lqr_feedback
 from controllers.reference import Reference
-from rig.errors import BenchError
+from rig.errors import BenchError, TelemetryError
 from rig.loop.master import Lateness, sleep_until
 from rig.loop.run import run_scenario
 from rig.plant.fmu import INPUTS, Plant
 from rig.plant.resources import fmu_path
 from rig.scenario import Scenario, load_scenario
-from rig.errors import TelemetryError
 
 SWEEP_RATES = (100, 200, 500)  # Hz: control, IMU and encoder feedback together
 TELEMETRY_OFF = "rig.telemetry=false"
