@@ -24,5 +24,3 @@ class DatabaseError(WiprigError):
 
 class BusOpenError(WiprigError):
     """The bus could not be opened; the message says which interface and channel, and why."""
-
-    exit_code = 3  # apart from 2, so a script can tell "no bus here" from a bad scenario

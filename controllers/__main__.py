@@ -25,7 +25,7 @@ from typing import Any
 from can_dbc.bus import open_bus
 from can_dbc.errors import WiprigError
 from controllers.config import NodeConfig, build_node
-from controllers.laws import LAWS
+from controllers.laws import law_argument
 
 DEFAULT_CONNECT = "tcp/127.0.0.1:7447"  # the rig's default Zenoh endpoint
 
@@ -37,15 +37,16 @@ class _BusSettings:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m controllers", description=__doc__.splitlines()[0])
-    p.add_argument("--controller", choices=sorted(LAWS), help="control law (default: the scenario's)")
+    p.add_argument("--controller", type=law_argument, metavar="LAW",
+                   help="control law: a name, module:Class or file.py:Class (default: the scenario's)")  # fmt: skip
     p.add_argument("--scenario", default="default", help="scenario name or TOML file (default: default)")
     p.add_argument("--interface", default=None, help="python-can interface (default: the scenario's)")
     p.add_argument("--channel", default=None, help="bus channel (default: the scenario's)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a scenario field")
     p.add_argument("--duration", type=float, default=None, help="stop after this many wall-clock seconds")
     p.add_argument("--stale-timeout", type=float, default=None, metavar="S",
-                   help="safe state after S s without an IMU sample (default: 3 sample periods; "
-                        "a lockstep rig slower than real time needs more)")  # fmt: skip
+                   help="safe state after S wall-clock s without an IMU sample (default: 3 sample periods "
+                        "in real time; the rig's lockstep_timeout when the scenario is lockstep)")  # fmt: skip
     p.add_argument("--rig-id", default=None, help="publish internals on wiprig/<rig-id>/controller/<name> over Zenoh")
     p.add_argument("--zenoh-connect", action="append", metavar="ENDPOINT", help="the rig's (or a router's) Zenoh endpoint")
     args = p.parse_args(argv)
@@ -75,6 +76,8 @@ def main(argv: list[str] | None = None) -> int:
             bus.set_filters(node.filters())
             if args.stale_timeout is not None:
                 node.stale_timeout = args.stale_timeout
+            elif config.lockstep_timeout is not None:  # lockstep: late is the rig computing, not stale
+                node.stale_timeout = config.lockstep_timeout
             print(f"controller {node.law.name} on {settings.interface}:{settings.channel}", flush=True)
             node.run(stop)
     finally:

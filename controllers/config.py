@@ -31,6 +31,10 @@ class NodeConfig:
     reference: ReferenceProfile
     params: Mapping[str, Any] = field(default_factory=dict)
     stop_sending_at: float | None = None
+    lockstep_timeout: float | None = None
+    """Set when the rig runs in lockstep: its wall-clock wait for this node [s]. A node in its own
+    process then judges stale input by this, not by IMU periods: a lockstep rig's time is
+    simulated, and on a machine slower than real time every sample would look late."""
 
     @classmethod
     def from_scenario(cls, doc: Mapping[str, Any], law: str | None = None) -> NodeConfig:
@@ -48,6 +52,7 @@ class NodeConfig:
                 reference=ReferenceProfile.from_table(ref, plant["theta_0"]),
                 params=dict(controller.get("params", {})),
                 stop_sending_at=controller.get("stop_sending_at"),
+                lockstep_timeout=doc["rig"]["lockstep_timeout"] if doc["rig"]["mode"] == "lockstep" else None,
             )
         except KeyError as e:
             raise ControllerError(f"scenario document has no field {e.args[0]!r}: give a resolved scenario") from None

@@ -3,8 +3,9 @@
 This module re-derives the plant dynamics from first principles with sympy so
 that tests can check the FMU (``fmu/src/model.c``) against something that does
 not share its equations.  It was written without reading the C model and
-without copying the equations of ``shared/design/plant-model.md``; the test file
-compares the two.
+without copying the equations of the design note the plant was written from
+(``docs/plant-model.md`` states them as the C model implements them); the test
+file compares the two.
 
 Derivation
 ----------

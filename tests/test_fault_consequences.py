@@ -18,14 +18,9 @@ from can.io import blf
 from test_rig import decode_log, read_plant
 from test_rig_telemetry import collect, plain_session
 
-from rig.faults.catalogue import (
-    CAN_ERR_BUSOFF,
-    CAN_ERR_CRTL,
-    CAN_ERR_PROT,
-    CAN_ERR_RESTARTED,
-    format_fault,
-)
-from rig.faults.matrix import fault_set
+from rig.faults import format_fault
+from rig.faults.bus import CAN_ERR_BUSOFF, CAN_ERR_CRTL, CAN_ERR_PROT, CAN_ERR_RESTARTED
+from rig.tools.fault_matrix import fault_set
 from rig.loop.run import RunResult, run_scenario
 from rig.scenario import Scenario, load_scenario, with_faults
 from rig.telemetry import TelemetryConfig

@@ -11,8 +11,9 @@ import pytest
 from controllers.laws import LAWS
 from rig.cli import main
 from rig.cli.fault_matrix import register
-from rig.faults.catalogue import KINDS, FaultError, format_fault, parse_fault
-from rig.faults.matrix import (
+from rig.faults import FaultError, format_fault, parse_fault
+from rig.faults.base import KINDS
+from rig.tools.fault_matrix import (
     BASELINE,
     fault_matrix,
     fault_set,

@@ -23,20 +23,13 @@ from can_dbc import DBC_DIR
 from controllers.node import ControllerNode
 from rig.devices.odrive import ODriveAxis
 from rig.devices.xsens import XsensMTi
-from rig.faults.catalogue import (
-    CAN_ERR_BUSOFF,
-    CAN_ERR_CRTL_ACTIVE,
-    CAN_ERR_PROT,
-    CAN_ERR_RESTARTED,
-    KINDS,
-    Drop,
-    FaultError,
-    FaultInjector,
-    format_fault,
-    parse_fault,
-)
+from rig.faults import FaultError, FaultInjector, format_fault, parse_fault
+from rig.faults.base import KINDS
+from rig.faults.bus import CAN_ERR_BUSOFF, CAN_ERR_CRTL_ACTIVE, CAN_ERR_PROT, CAN_ERR_RESTARTED
+from rig.faults.frames import Drop
 from rig.plant.fmu import Plant
-from rig.record.metrics import Metrics, frame_bits
+from can_dbc.timing import frame_bits
+from rig.record.metrics import Metrics
 
 DB = cantools.database.Database()
 for _f in sorted(DBC_DIR.glob("*.dbc")):

@@ -26,7 +26,7 @@ from hypothesis import strategies as st
 
 from can_dbc.codec import rig_database
 from can_dbc.protected import protected_database
-from rig.faults.catalogue import FaultError, format_fault, parse_fault
+from rig.faults import FaultError, format_fault, parse_fault
 from rig.loop.run import controller_node
 from rig.scenario import PlantParameters, Scenario, ScenarioError, load_scenario
 

@@ -275,7 +275,7 @@ def test_force_loop_output_is_projected_out_of_the_wheel_torques():
 @pytest.mark.parametrize("reaction", [False, True])
 def test_constraint_force_model_matches_the_plant(plant_fmu2, reaction):
     """lambda_0 = Z[(M R' + V R) z + G - tau_a] is the plant's lateral ground force plus the
-    spin-momentum term of the four-coordinate model (plant-model.md), with the sign of J."""
+    spin-momentum term of the four-coordinate model (docs/plant-model.md), with the sign of J."""
     params = {"reaction_torque": reaction}
     me = ModelExchange(plant_fmu2, params)
     try:

@@ -15,12 +15,12 @@ import numpy as np
 import pytest
 
 from rig.loop.run import run_scenario
+from rig.record.reader import read_csv
 from rig.record.report import (
     COMMON_PANELS,
     CONTROLLER_PANELS,
     PANEL_HEIGHT,
     distance,
-    read_csv,
     references,
     report_panels,
 )

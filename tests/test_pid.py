@@ -17,7 +17,7 @@ FEEDBACK = ("phi_L", "phi_R", "alpha", "v", "alpha_dot", "theta", "omega")
 
 
 def test_gains_by_hand_for_the_default_robot():
-    """Li & Zhang robot, reaction torque on: m11 = 14.4, J = 11, det = 58.4 (plant-model.md);
+    """Li & Zhang robot, reaction torque on: m11 = 14.4, J = 11, det = 58.4 (docs/plant-model.md);
     a_g = 14.4*98.1/58.4 = 24.1890, b_a = -(10*1/0.5 + 14.4)/58.4 = -0.589041,
     a_v = -10*98.1/58.4 = -16.7979, b_v = (11/0.5 + 10)/58.4 = 0.547945."""
     law = CascadedPID(DEFAULTS)

@@ -12,11 +12,12 @@ import can
 import numpy as np
 import pytest
 
-from rig.record.metrics import Metrics, frame_bits
+from can_dbc.timing import frame_bits
+from rig.record.metrics import Metrics
+from rig.record.reader import read_csv as read_plant_csv
 from rig.record.report import (
     DERIVED,
     envelope,
-    read_plant_csv,
     reduce_plant,
     write_report,
 )
@@ -195,7 +196,7 @@ def test_wrong_row_length_is_an_error(tmp_path: Path, scenario: Scenario) -> Non
 
 def test_frame_bits_by_hand() -> None:
     # 8 data bytes: 44 + 64 = 108 bits, + 3 intermission = 111; stuffable 34 + 64 = 97 bits,
-    # floor(96 / 4) = 24 stuff bits at worst: 135 (the figures of can-message-set.md).
+    # floor(96 / 4) = 24 stuff bits at worst: 135 (the figures of docs/can-message-set.md).
     assert frame_bits(8) == 135
     assert frame_bits(8) - (34 + 64 - 1) // 4 == 111
     assert frame_bits(0) == 44 + 3 + 33 // 4 == 55

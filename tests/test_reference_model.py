@@ -3,9 +3,9 @@
 The first part checks ``reference_model`` against physics it must obey
 (energy conservation, power balance, mirror symmetry, Newton's law for the
 whole vehicle, consistency between its modes); each of these fails on a wrong
-term.  The second part transcribes the equations of
-``shared/design/plant-model.md`` and compares them with the reference at random
-states, inputs and parameters.  ``python tests/test_reference_model.py`` prints
+term.  The second part states the equations of the project's plant-model design
+note, transcribed as the note wrote them (the plant itself: ``docs/plant-model.md``),
+and compares them with the reference at random states, inputs and parameters.  ``python tests/test_reference_model.py`` prints
 the comparison table.
 """
 
@@ -274,7 +274,8 @@ def test_linearisation_default_numbers() -> None:
     assert np.max(np.linalg.eigvals(a_mat).real) == pytest.approx(np.sqrt(24.1890411), rel=1e-6)
 
 
-# --- transcription of shared/design/plant-model.md --------------------------
+# --- the design note's equations, transcribed here as the note stated them (the plant as the FMU
+# implements it is in docs/plant-model.md; this checks the note, including where it was wrong) ---
 
 
 def _note_terms(p: Mapping[str, float | bool], s: Mapping[str, float]) -> dict[str, float]:

@@ -139,7 +139,7 @@ def test_overrides_of_every_type() -> None:
             "plant.reaction_torque=false",
             'bus.channel="vcan0"',
             "bus.interface=socketcan",
-            "controller.params.q_alpha=100",
+            "controller.params.torque_limit=100",
             "disturbance.0.amplitude=2.5",
             "reference.tilt_step={t = 1.0, alpha = 0.05}",
         ],
@@ -149,7 +149,7 @@ def test_overrides_of_every_type() -> None:
     assert s.reference.v == 0.3
     assert s.plant.reaction_torque is False
     assert (s.bus.interface, s.bus.channel) == ("socketcan", "vcan0")
-    assert s.controller.params == {"q_alpha": 100}
+    assert s.controller.params == {"torque_limit": 100}
     assert s.disturbance[0].amplitude == 2.5
     assert (s.reference.tilt_step.t, s.reference.tilt_step.alpha) == (1.0, 0.05)
 

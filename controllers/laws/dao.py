@@ -32,7 +32,7 @@ Tilt and position (section III.B); u is the axle acceleration x''
           u3 starting at the switch from the value (35) has there: the applied u is continuous.
 
 Why these reconstructions: (12)-(14) are the Li/Yang/Fan model the paper cites ([3]), which is the
-plant's (plant-model.md, E1-E3) with k = 0; (16)'s surviving form (D/2J)(u + d) fixes u1 as a force
+plant's (docs/plant-model.md, E1-E3) with k = 0; (16)'s surviving form (D/2J)(u + d) fixes u1 as a force
 and J as the yaw inertia. (29) must turn (13)-(14) into a double integrator (31) and a pendulum (30)
 driven by u for (35)'s printed form (k1, k2, g sin, / cos) to cancel gravity: that is Spong's
 collocated linearisation. (36)'s u3 appears twice with z as the new input, and (37)'s surviving

@@ -6,7 +6,7 @@ letters, hats, dots, minus signs and matrices; every reconstruction (R1-R9) is
 listed below with its reason.
 
 Model. The reduced dynamics (8), z = [v, omega, alpha_dot], from the plant's
-parameters (`shared/design/plant-model.md`, which (56) matches as far as it can be
+parameters (`docs/plant-model.md`, which (56) matches as far as it can be
 read; (56)'s m22 seems to carry (4 r^2/d^2) Im inside its bracket, i.e. Im as a yaw
 inertia too, which the plant's I_body_yaw = 0 leaves out):
 M1 z' + V1 z + G1 = R^T u, whose actuated rows are tau1 = (tau_L + tau_R)/r and
@@ -197,7 +197,7 @@ class WipModel:
 
         The wheels' spin energy is written with v = x' cos(theta) + y' sin(theta), as the
         paper's model does, so R^T M R = M1 and the multiplier is the lateral force of a
-        robot whose spin momentum counts as translation (plant-model.md).
+        robot whose spin momentum counts as translation (docs/plant-model.md).
         """
         m, l, r = self.m, self.l, self.r
         st, ct, sa, ca = math.sin(theta), math.cos(theta), math.sin(alpha), math.cos(alpha)

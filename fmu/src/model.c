@@ -1,7 +1,8 @@
 /* The wheeled inverted pendulum (WIP): equations of motion, ground forces,
- * lateral slip and sensor outputs. See documentation/index.html and the
- * project's plant-model design note for the derivation; tests/reference_model.py
- * re-derives it independently from a constrained Lagrangian.
+ * lateral slip and sensor outputs. docs/plant-model.md states the equations
+ * this file implements; documentation/index.html (in the FMU) describes its
+ * interface; tests/reference_model.py re-derives it independently from a
+ * constrained Lagrangian.
  *
  * Coordinates: world X east, Y north; heading frame x forward, y left, z up.
  * Speeds v (forward), v_lat (left) are the axle midpoint's, in the heading frame.

@@ -28,10 +28,14 @@ def parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = parser().parse_args(argv)
+    p = parser()
+    p.add_argument("--debug", action="store_true", help="show the traceback of an error, not just its message")
+    args = p.parse_args(argv)
     try:
         return args.func(args)
     except WiprigError as e:
+        if args.debug:
+            raise
         print(f"wiprig {args.command}: {e}", file=sys.stderr)
         return e.exit_code
     except KeyboardInterrupt:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from controllers.laws import LAWS
+from controllers.laws import LAWS, law_argument
 from rig.tools.compare import SCENARIOS, compare
 
 
@@ -20,7 +20,7 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     c = subparsers.add_parser("compare", help="run every controller on the same scenarios; a Markdown table and a plot")
     c.add_argument("--scenarios", nargs="+", default=list(SCENARIOS), metavar="SCENARIO",
                    help=f"scenario names or TOML files (default: {' '.join(SCENARIOS)})")  # fmt: skip
-    c.add_argument("--controllers", nargs="+", default=list(LAWS), choices=list(LAWS), metavar="CONTROLLER",
+    c.add_argument("--controllers", nargs="+", default=list(LAWS), type=law_argument, metavar="CONTROLLER",
                    help=f"controllers (default: {' '.join(LAWS)})")  # fmt: skip
     c.add_argument("--duration", type=float, help="simulated seconds of every run (default: each scenario's)")
     c.add_argument("--out", type=Path, default=Path("compare"), help="output folder (default: compare/)")

@@ -1,13 +1,13 @@
-"""`wiprig fault-matrix`: every controller against every fault of a set; a Markdown table (rig.faults.matrix)."""
+"""`wiprig fault-matrix`: every controller against every fault of a set; a Markdown table (rig.tools.fault_matrix)."""
 
 from __future__ import annotations
 
 import argparse
 from pathlib import Path
 
-from controllers.laws import LAWS
+from controllers.laws import LAWS, law_argument
 from rig.faults import parse_fault
-from rig.faults.matrix import DURATION, STANDARD_FAULTS, fault_matrix, fault_set
+from rig.tools.fault_matrix import DURATION, STANDARD_FAULTS, fault_matrix, fault_set
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -21,7 +21,7 @@ def _run(args: argparse.Namespace) -> int:
 def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     m = subparsers.add_parser("fault-matrix", help="run every controller against every fault; a Markdown table")
     m.add_argument("--scenario", default="default", help="scenario name or TOML file (default: default)")
-    m.add_argument("--controllers", nargs="+", default=list(LAWS), choices=list(LAWS), metavar="CONTROLLER",
+    m.add_argument("--controllers", nargs="+", default=list(LAWS), type=law_argument, metavar="CONTROLLER",
                    help=f"controllers (default: {' '.join(LAWS)})")  # fmt: skip
     m.add_argument("--fault-set", type=Path, default=STANDARD_FAULTS, metavar="FILE",
                    help="TOML file of [[fault]] tables (default: the standard set, one fault of each kind)")  # fmt: skip

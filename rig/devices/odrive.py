@@ -52,8 +52,20 @@ from typing import Any
 import can
 
 from can_dbc.codec import Codec, Frame, RigDatabase, rig_database
+from rig.devices.base import Drive
 
 Values = dict[str, float]
+
+DRIVE_NODES = {"L": "ODrive_L", "R": "ODrive_R"}  # the rig's wheel drives: side -> DBC node
+FORCED_WATCHDOG = 1e-9  # [s] the watchdog timeout that makes a drive trip at its next check
+
+
+def axis_prefix(db: RigDatabase, node: str) -> str:
+    """The `Axis<node id>` that names the frames of the DBC node `node` (e.g. ODrive_L: Axis8)."""
+    prefixes = {m.name.split("_", 1)[0] for m in db.messages if node in m.senders}
+    if len(prefixes) != 1:
+        raise ValueError(f"node {node!r} must send frames named with one Axis<id>_ prefix, found {sorted(prefixes)}")
+    return prefixes.pop()
 
 
 @dataclass
@@ -65,8 +77,9 @@ class _Timer:
     k: int = 0
 
 
-class ODriveAxis:
-    """One ODrive axis on the CAN bus, as seen by the controller under test."""
+class ODriveAxis(Drive):
+    """One ODrive axis on the CAN bus, as seen by the controller under test (to the master and
+    the faults, a `Drive`: they use nothing else of it)."""
 
     def __init__(
         self,
@@ -106,7 +119,7 @@ class ODriveAxis:
         self.events: list[tuple[float, str, dict[str, Any]]] = []
         self.counters: Counter[str] = Counter()
 
-        prefix = self._prefix(node)
+        prefix = axis_prefix(self.db, node)
         own = {m.name.split("_", 1)[1]: m for m in self.db.messages if m.name.split("_", 1)[0] == prefix}
         self._codecs: dict[str, Codec] = {cmd: self.db.codec(m.name) for cmd, m in own.items()}
         tx = {cmd for cmd, m in own.items() if node in m.senders}
@@ -137,9 +150,10 @@ class ODriveAxis:
         self._IDLE = self.db.choice(heartbeat, "Axis_State", "IDLE")
         self._CLOSED_LOOP = self.db.choice(heartbeat, "Axis_State", "CLOSED_LOOP_CONTROL")
         self._SUCCESS = self.db.choice(heartbeat, "Procedure_Result", "SUCCESS")
-        self._WATCHDOG = self.db.choice(heartbeat, "Axis_Error", "WATCHDOG_TIMER_EXPIRED")
-        self._ESTOP = self.db.choice(heartbeat, "Axis_Error", "ESTOP_REQUESTED")
-        self._MISSING_INPUT = self.db.choice(heartbeat, "Axis_Error", "MISSING_INPUT")
+        self._heartbeat_message = heartbeat
+        self._WATCHDOG = self.axis_error("WATCHDOG_TIMER_EXPIRED")
+        self._ESTOP = self.axis_error("ESTOP_REQUESTED")
+        self._MISSING_INPUT = self.axis_error("MISSING_INPUT")
         self._TORQUE_CONTROL = self.db.choice(mode, "Control_Mode", "TORQUE_CONTROL")
         self._PASSTHROUGH = self.db.choice(mode, "Input_Mode", "PASSTHROUGH")
 
@@ -168,12 +182,6 @@ class ODriveAxis:
         self._clock = 1.0 + clock_drift_ppm * 1e-6
         self._next_due = -math.inf  # the earliest timer time: computed at the first update
 
-    def _prefix(self, node: str) -> str:
-        prefixes = {m.name.split("_", 1)[0] for m in self.db.messages if node in m.senders}
-        if len(prefixes) != 1:
-            raise ValueError(f"node {node!r} must send frames named with one Axis<id>_ prefix, found {sorted(prefixes)}")
-        return prefixes.pop()
-
     # -- what the plant and the tests read ------------------------------------------------
 
     @property
@@ -190,6 +198,14 @@ class ODriveAxis:
         return self.direction * self._iq * self.torque_constant
 
     # -- bus side -----------------------------------------------------------------------
+
+    @property
+    def rx_ids(self) -> frozenset[int]:
+        """Its commands, and its own frames (answered when polled)."""
+        return frozenset(self._rx_ids.keys() | self._tx_ids.keys())
+
+    def frame_id(self, command: str) -> int:
+        return self._codecs[command].frame_id
 
     def on_frame(self, msg: can.Message, t: float) -> list[can.Message]:
         """Handle a received frame at time t; return the answers to send at once."""
@@ -253,7 +269,7 @@ class ODriveAxis:
         if self.armed and self.watchdog_timeout and t - self._last_feed > self.watchdog_timeout:
             t_trip = max(self._last_feed + self.watchdog_timeout, self._t)
             self._lag(t_trip)
-            self._disarm(t_trip, self._WATCHDOG, "watchdog")
+            self.disarm(t_trip, self._WATCHDOG, "watchdog")
             self.counters["watchdog"] += 1
         self._lag(t)
 
@@ -271,7 +287,18 @@ class ODriveAxis:
         limit = self.torque_limit
         return min(max(self.input_torque, -limit), limit)
 
-    def _disarm(self, t: float, error: int, event: str) -> None:
+    # -- errors: the drive's own, and those a fault raises ------------------------------------
+
+    def axis_error(self, name: str) -> int:
+        return self.db.choice(self._heartbeat_message, "Axis_Error", name)
+
+    def force_watchdog(self) -> float | None:
+        had, self.watchdog_timeout = self.watchdog_timeout, FORCED_WATCHDOG
+        return had
+
+    def disarm(self, t: float, error: int, event: str) -> None:
+        """Drop to IDLE, latching `error`, as ODrive does on an error or a requested IDLE; public
+        because a fault raises errors the emulation has no cause for (a DC bus under-voltage)."""
         self.state = self._IDLE
         self._iq = 0.0  # PWM off: no current, no torque
         self.active_errors |= error
@@ -281,7 +308,7 @@ class ODriveAxis:
     # -- commands ---------------------------------------------------------------------------
 
     def _on_estop(self, values: Values, t: float) -> None:
-        self._disarm(t, self._ESTOP, "estop")
+        self.disarm(t, self._ESTOP, "estop")
 
     def _on_set_axis_state(self, values: Values, t: float) -> None:
         requested = int(values["Axis_Requested_State"])
@@ -292,7 +319,7 @@ class ODriveAxis:
                 self.state = self._CLOSED_LOOP
                 self.events.append((t, "armed", {}))
         elif requested == self._IDLE and self.armed:
-            self._disarm(t, 0, "disarmed")
+            self.disarm(t, 0, "disarmed")
         elif requested not in (self._IDLE, self._CLOSED_LOOP):
             self.events.append((t, "state_not_emulated", {"requested": requested}))
 
@@ -306,7 +333,7 @@ class ODriveAxis:
         if math.isnan(torque):
             self.counters["torque_rejected"] += 1
             if self.armed:
-                self._disarm(t, self._MISSING_INPUT, "torque_rejected")
+                self.disarm(t, self._MISSING_INPUT, "torque_rejected")
             return
         if abs(torque) > self.torque_limit:
             self.counters["torque_clamped"] += 1

@@ -33,10 +33,12 @@ import can
 import numpy as np
 
 from can_dbc.codec import Frame, RigDatabase, rig_database
+from rig.devices.base import Imu
 
 _DRAW_BLOCK = 256  # samples' noise drawn at once
 
 CHANNELS = ("Roll", "Pitch", "Yaw", "GyrX", "GyrY", "GyrZ", "AccX", "AccY", "AccZ")
+NODE = "MTi"  # the IMU's DBC node
 
 
 def quaternion_from_euler(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
@@ -62,8 +64,12 @@ def euler_from_quaternion(q: Sequence[float]) -> tuple[float, float, float]:
     return roll, pitch, yaw
 
 
-class XsensMTi:
-    """An MTi on the bus: a sample every 1/rate s (default: the DBC's cycle time, 200 Hz)."""
+class XsensMTi(Imu):
+    """An MTi on the bus: a sample every 1/rate s (default: the DBC's cycle time, 200 Hz). To the
+    master and the faults an `Imu`: they use nothing else of it."""
+
+    node = NODE
+    rx_ids: frozenset[int] = frozenset()  # configured before a run, not over the rig's bus: it takes no frame
 
     def __init__(
         self,
@@ -93,10 +99,8 @@ class XsensMTi:
         self.rng = np.random.default_rng(seed)
         self._draws: list[list[float]] = []  # the Generator's normals, drawn a block of samples at a time
 
-        self._codecs = sorted(
-            (self.db.codec(n) for n in ("SampleTime", "GroupCounter", "StatusWord", "Quaternion", "EulerAngles", "RateOfTurn", "Acceleration")),
-            key=lambda c: c.frame_id,
-        )
+        names = ("SampleTime", "GroupCounter", "StatusWord", "Quaternion", "EulerAngles", "RateOfTurn", "Acceleration")
+        self._codecs = sorted((self.db.codec(n) for n in names), key=lambda c: c.frame_id)
         sample_time = self.db.message("SampleTime").get_signal_by_name("SampleTime")
         self._tick = sample_time.scale
         self._tick_wrap = 1 << sample_time.length
@@ -107,6 +111,9 @@ class XsensMTi:
         self._origin = t0 + phase
         self._clock = 1.0 + clock_drift_ppm * 1e-6
         self._k = 0
+
+    def on_frame(self, msg: can.Message, t: float) -> list[can.Message]:
+        return []  # it takes no frame (rx_ids is empty)
 
     def update(
         self, t: float, theta: float, alpha: float, gyro: Sequence[float], accel: Sequence[float]

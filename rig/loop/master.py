@@ -35,7 +35,7 @@ import threading
 import time
 from collections import Counter
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, TypeVar
 
 import can
 import numpy as np
@@ -43,9 +43,10 @@ from tqdm import tqdm
 
 from can_dbc.codec import rig_database
 from controllers.node import ControllerNode
-from rig.devices.odrive import ODriveAxis
+from rig.devices.base import Device, Drive, Imu
+from rig.devices.odrive import DRIVE_NODES, ODriveAxis
 from rig.devices.xsens import CHANNELS, XsensMTi
-from rig.faults.catalogue import FaultInjector
+from rig.faults import FaultInjector
 from rig.plant.fmu import INPUTS, Plant
 from rig.record.metrics import Metrics
 from rig.record.writer import RunRecord
@@ -55,6 +56,8 @@ from rig.telemetry.publisher import NullTelemetry
 TILT_STEP_PULSE = 0.05  # s, the length of the push a tilt step test gives the body
 CONTROLLER_LOST_AFTER = 3  # consecutive lockstep timeouts before the rig stops waiting
 BUS_LOST_AFTER = 2.0  # s (wall clock) of nothing but bus errors that ends a run: a short bus-off is survived
+
+EventT = TypeVar("EventT")  # an entry of an event list (a drive's, the controller's, the faults')
 
 
 class BusLost(RuntimeError):
@@ -108,7 +111,8 @@ class Master:
         self.lockstep = scenario.rig.mode == "lockstep"
         self._latency = scenario.rig.command_latency  # read per frame: not through pydantic
         self._reference_at, self._disturbances_at = scenario.signal_functions()
-        self.counters: Counter[str] = Counter()
+        self.counters: Counter[str] = Counter()  # what went wrong on the rig's side, for summary.json
+        self._recorded: Counter[str] = Counter()  # how many entries of each event list are in the record
         self.plant = Plant()
         self.plant.setup(scenario.plant.model_dump())
         d = scenario.drives
@@ -117,29 +121,25 @@ class Master:
             "Heartbeat": d.feedback.heartbeat, "Get_Error": d.feedback.error,
             "Get_Bus_Voltage_Current": d.feedback.bus_voltage,
         }  # fmt: skip
-        self.drives = {
-            side: ODriveAxis(f"ODrive_{side}", db=self.db, torque_constant=d.torque_constant,
-                             current_limit=d.current_limit, current_time_constant=d.current_time_constant,
-                             watchdog_timeout=d.watchdog_timeout, bus_voltage=d.bus_voltage,
-                             counts_per_rev=d.encoder_cpr, periods=periods, phase=phase)  # fmt: skip
-            for side, phase in (("L", d.phase_L), ("R", d.phase_R))
-        }
+        self.drives: dict[str, Drive] = {}  # by side, "L" then "R"
+        for side, phase in (("L", d.phase_L), ("R", d.phase_R)):
+            self.drives[side] = ODriveAxis(DRIVE_NODES[side], db=self.db, torque_constant=d.torque_constant,
+                                           current_limit=d.current_limit, current_time_constant=d.current_time_constant,
+                                           watchdog_timeout=d.watchdog_timeout, bus_voltage=d.bus_voltage,
+                                           counts_per_rev=d.encoder_cpr, periods=periods, phase=phase)  # fmt: skip
         imu = scenario.imu
-        self.imu = XsensMTi(
+        self.imu: Imu = XsensMTi(
             db=self.db, seed=scenario.rig.seed, rate_hz=imu.rate_hz, noise_ratio=imu.noise_ratio,
             noise_std=_imu_channels(imu.noise_std.gyro, imu.noise_std.acc, math.degrees(imu.noise_std.euler)),
             bias=_imu_bias(imu.bias.gyro, imu.bias.acc),
         )  # fmt: skip
-        self._rx = {}  # frame ID -> drive, for every frame a drive receives
-        for drive in self.drives.values():
-            for frame_id in drive._rx_ids:
-                self._rx[frame_id] = drive
-            for frame_id in drive._tx_ids:  # RTR polls of the drive's own frames
-                self._rx[frame_id] = drive
-        self._torque_ids = {self.db.message(f"Axis{n}_Set_Input_Torque").frame_id for n in (8, 9)}
+        self._rx: dict[int, Device] = {  # frame ID -> the device that receives it
+            frame_id: device for device in (*self.drives.values(), self.imu) for frame_id in device.rx_ids
+        }
+        self._torque_ids = {drive.frame_id("Set_Input_Torque") for drive in self.drives.values()}
         self.faults = FaultInjector(scenario.fault, seed=scenario.fault_seed, db=self.db,
                                     plant=scenario.plant.model_dump(), bitrate=scenario.bus.bitrate)  # fmt: skip
-        self._imu_ids = {m.frame_id for m in self.db.messages if "MTi" in m.senders}
+        self._imu_ids = {m.frame_id for m in self.db.messages if self.imu.node in m.senders}
         self._pending: list[tuple[float, int, can.Message]] = []  # heap: (delivery time, arrival, frame)
         self._arrivals = itertools.count()
         self._timeouts_in_a_row = 0
@@ -202,14 +202,16 @@ class Master:
         if parameters := faults.plant_parameters(t):
             self.plant.set(parameters)
         y = self._y
-        frames = faults.device_frames("ODrive_L", self.drives["L"].update(t, y["phi_L"], y["phi_dot_L"]), t)
-        frames += faults.device_frames("ODrive_R", self.drives["R"].update(t, y["phi_R"], y["phi_dot_R"]), t)
+        frames: list[can.Message] = []
+        for side, drive in self.drives.items():  # each senses its wheel, relative to the body
+            frames += faults.device_frames(drive.node, drive.update(t, y[f"phi_{side}"], y[f"phi_dot_{side}"]), t)
         theta, alpha, gyro, acc = faults.imu_truth(t, y["theta"], y["alpha"], (y["gyro_x"], y["gyro_y"], y["gyro_z"]),
                                                    (y["acc_x"], y["acc_y"], y["acc_z"]))  # fmt: skip
         imu_frames = self.imu.update(t, theta, alpha, gyro, acc)
-        frames += faults.device_frames("MTi", imu_frames, t)
+        frames += faults.device_frames(self.imu.node, imu_frames, t)
         sample_out = False  # whether an IMU frame reached the bus
-        for msg in [out for msg in frames for out in faults.tx(msg, t)] + faults.due(t):
+        on_bus = [out for frame in frames for out in faults.tx(frame, t)] + faults.due(t)
+        for msg in on_bus:
             self._send(msg)
             sample_out |= not msg.is_error_frame and msg.arbitration_id in self._imu_ids
         if self.lockstep and imu_frames:  # a sample fell due: the controller's turn
@@ -232,7 +234,7 @@ class Master:
         self.metrics.plant_step(t1, y, ref.v, ref.theta)
         self._watch_plant(t1)
         if self._telemetry_on and self.telemetry.plant(t1, y):
-            self.telemetry.inputs(t1, dict(zip(INPUTS, u)))
+            self.telemetry.inputs(t1, dict(zip(INPUTS, u, strict=True)))
         if t1 >= self._next_second - 1e-9:
             self._next_second += 1.0
             self._publish_second(t1)
@@ -332,11 +334,11 @@ class Master:
     def _deliver(self, t: float) -> None:
         while self._pending and self._pending[0][0] <= t + 1e-12:
             t_rx, _, msg = heapq.heappop(self._pending)
-            drive = self._rx.get(msg.arbitration_id)
-            if drive is None:
+            device = self._rx.get(msg.arbitration_id)
+            if device is None:
                 self.counters["error_frames" if msg.is_error_frame else "unknown_id_frames"] += 1
                 continue
-            for answer in self.faults.device_frames(drive.node, drive.on_frame(msg, t_rx), t):
+            for answer in self.faults.device_frames(device.node, device.on_frame(msg, t_rx), t):
                 for out in self.faults.tx(answer, t):
                     self._send(out)
 
@@ -363,7 +365,7 @@ class Master:
 
     def _read_outputs(self) -> dict[str, float]:
         self._outputs = (*self.plant.real_values(), *self.plant.bool_values())  # in _output_names' order
-        return dict(zip(self._output_names, self._outputs))
+        return dict(zip(self._output_names, self._outputs, strict=True))
 
     def _row(self) -> list[float]:
         return [*self._u, *self._outputs]
@@ -376,24 +378,23 @@ class Master:
         if y["fallen"] and not self._fallen_seen:
             self._fallen_seen = True
             self._event(t, "plant", "fall", alpha=y["alpha"])
-        for side, drive in self.drives.items():
-            while len(drive.events) > self.counters[f"drive_{side}_events"]:
-                te, name, details = drive.events[self.counters[f"drive_{side}_events"]]
-                self.counters[f"drive_{side}_events"] += 1
-                self._event(te, f"ODrive_{side}", name, **details)
+        for drive in self.drives.values():
+            for te, name, details in self._unrecorded(drive.node, drive.events):
+                self._event(te, drive.node, name, **details)
         self._fault_events()
         if self.node is not None:
-            while len(self.node.events) > self.counters["node_events"]:
-                te, name, details = self.node.events[self.counters["node_events"]]
-                self.counters["node_events"] += 1
+            for te, name, details in self._unrecorded("controller", self.node.events):
                 self._event(te, "controller", name, **details)
 
     def _fault_events(self) -> None:
-        while len(self.faults.events) > self.counters["fault_events"]:
-            te, source, name, details = self.faults.events[self.counters["fault_events"]]
-            self.counters["fault_events"] += 1
+        for te, source, name, details in self._unrecorded("faults", self.faults.events):
             self._event(te, source, name, **details)
             self.record.marker(te, fault_marker(source, name, details))
+
+    def _unrecorded(self, key: str, events: list[EventT]) -> list[EventT]:
+        """The entries of `events` (a list that only grows, named `key`) not in the record yet."""
+        start, self._recorded[key] = self._recorded[key], len(events)
+        return events[start:]
 
     def _event(self, t: float, source: str, name: str, **details: Any) -> None:
         self.record.event(t, source, name, **details)
@@ -421,13 +422,13 @@ class Master:
     def summary(self) -> dict[str, Any]:
         """The rig's part of summary.json (the record adds status, metrics and files)."""
         wall = self.wall_time
-        drive_counters = {side: dict(d.counters) for side, d in self.drives.items()}
         events = [e for d in self.drives.values() for e in d.events]
+        drives = {side: {"state": d.state, "armed": d.armed, "counters": dict(d.counters)}
+                  for side, d in self.drives.items()}  # fmt: skip
         summary: dict[str, Any] = {
             "real_time_factor": self.plant.time / wall if wall > 0 else math.inf,
             "rig_counters": dict(self.counters),
-            "drives": {side: {"state": d.state, "armed": d.armed, "counters": drive_counters[side]}
-                       for side, d in self.drives.items()},  # fmt: skip
+            "drives": drives,
             "faults": {
                 "watchdog": sum(1 for _, n, _ in events if n == "watchdog"),
                 "estop": sum(1 for _, n, _ in events if n == "estop"),
@@ -468,8 +469,8 @@ def sleep_until(deadline: float) -> None:
 
 def _imu_channels(gyro: float, acc: float, euler_deg: float) -> dict[str, float]:
     """The scenario's noise by group, as the IMU's channels (its Euler angles are in degrees)."""
-    return dict(zip(CHANNELS, [euler_deg] * 3 + [gyro] * 3 + [acc] * 3))
+    return dict(zip(CHANNELS, [euler_deg] * 3 + [gyro] * 3 + [acc] * 3, strict=True))
 
 
 def _imu_bias(gyro: list[float], acc: list[float]) -> dict[str, float]:
-    return dict(zip(CHANNELS[3:], [*gyro, *acc]))
+    return dict(zip(CHANNELS[3:], [*gyro, *acc], strict=True))

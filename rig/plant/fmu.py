@@ -7,7 +7,10 @@ value-reference arrays ready, which keeps each step to two C calls.
 
 from __future__ import annotations
 
+import atexit
 import ctypes
+import functools
+import re
 import shutil
 from collections.abc import Iterable, Mapping
 from pathlib import Path
@@ -36,20 +39,30 @@ class Plant:
 
     def __init__(self, fmu: Path | None = None, instance_name: str = "plant") -> None:
         self.fmu = Path(fmu) if fmu else fmu_path(2)
-        self.md = read_model_description(str(self.fmu))
+        try:
+            self.md = read_model_description(str(self.fmu))
+        except Exception as e:  # noqa: BLE001 - fmpy raises whatever its zip and XML readers raise
+            raise PlantError(f"plant FMU {self.fmu} cannot be read: {e}") from None
         self.variables = {v.name: v for v in self.md.modelVariables}
         self.parameters = tuple(v.name for v in self.md.modelVariables if v.causality == "parameter")
         self.outputs = tuple(v.name for v in self.md.modelVariables if v.causality == "output")
-        self._unzipdir = extract(str(self.fmu))
+        try:
+            self._unzipdir = extract(str(self.fmu))
+        except Exception as e:  # noqa: BLE001
+            raise PlantError(f"plant FMU {self.fmu} cannot be extracted: {e}") from None
         self.log: list[str] = []
-        self._fmu = FMU2Slave(
-            guid=self.md.guid,
-            unzipDirectory=self._unzipdir,
-            modelIdentifier=self.md.coSimulation.modelIdentifier,
-            instanceName=instance_name,
-        )
         self._callbacks = _logging_callbacks(self.log)
-        self._fmu.instantiate(loggingOn=False, callbacks=self._callbacks)
+        try:
+            self._fmu = FMU2Slave(
+                guid=self.md.guid,
+                unzipDirectory=self._unzipdir,
+                modelIdentifier=self.md.coSimulation.modelIdentifier,
+                instanceName=instance_name,
+            )
+            self._fmu.instantiate(loggingOn=False, callbacks=self._callbacks)
+        except Exception as e:  # noqa: BLE001 - a missing or foreign binary, a refused instantiation
+            shutil.rmtree(self._unzipdir, ignore_errors=True)
+            raise PlantError(f"plant FMU {self.fmu} cannot be instantiated: {e}") from None
         self._init_done = False
         self.time = 0.0
         real_out = [v for v in self.outputs if self.variables[v].type == "Real"]
@@ -186,3 +199,28 @@ def _logging_callbacks(log: list[str]) -> fmi2CallbackFunctions:
     callbacks.allocateMemory = _fmpy_callbacks.allocateMemory
     callbacks.freeMemory = _fmpy_callbacks.freeMemory
     return callbacks
+
+
+@functools.cache
+def _checker() -> Plant:
+    """One instance kept for `refusal`: instantiating costs milliseconds, a reset microseconds."""
+    plant = Plant(instance_name="parameter-check")
+    atexit.register(plant.close)
+    return plant
+
+
+def refusal(parameters: Mapping[str, float | bool]) -> str | None:
+    """What the FMU says when it refuses these parameter values, or None when it takes them.
+
+    The FMU's own check (model.c: signs, ranges, mu_kinetic <= mu_static, a mass matrix
+    that can be inverted) is the rule: a scenario asks it here, before any run, rather than
+    restating it in Python."""
+    plant = _checker()
+    plant.reset()
+    plant.log.clear()
+    try:
+        plant.setup(parameters)
+    except PlantError:
+        message = plant.log[-1] if plant.log else "refused (no message)"
+        return re.sub(r"^\[\w+\] \w+: ", "", message)  # "[logStatusError] fmi2ExitInitializationMode: "
+    return None

@@ -22,29 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-INTERFRAME_BITS = 3  # intermission between frames: part of the bus time every frame costs
-# An error frame: error flag superposition up to 12 bits, delimiter 8, then the intermission.
-ERROR_FRAME_BITS = 12 + 8 + INTERFRAME_BITS
-
-
-def frame_bits(dlc: int, is_remote: bool = False, is_error: bool = False, is_extended_id: bool = False) -> int:
-    """Worst-case bus time of one classic CAN frame, in bits, intermission included.
-
-    Standard (11-bit ID) data frame with n data bytes: 44 + 8n bits (SOF 1, ID 11,
-    RTR 1, IDE 1, r0 1, DLC 4, data 8n, CRC 15, CRC delimiter 1, ACK 2, EOF 7).
-    Bit stuffing applies from SOF to the end of the CRC, 34 + 8n bits; after the
-    first stuff bit (5 equal bits) every 4 more bits can force one, so at worst
-    floor((34 + 8n - 1) / 4) stuff bits. Plus 3 bits of intermission:
-    n = 8 gives 44 + 64 + 3 = 111 bits unstuffed and 111 + 24 = 135 at worst.
-    Extended (29-bit ID) frames: 64 + 8n bits, 54 + 8n of them stuffable.
-    A remote frame carries no data whatever its DLC (n = 0); DLC 9-15 means 8 bytes.
-    """
-    if is_error:
-        return ERROR_FRAME_BITS
-    n = 0 if is_remote else min(dlc, 8)
-    fixed, stuffable = (64, 54) if is_extended_id else (44, 34)
-    return fixed + 8 * n + (stuffable + 8 * n - 1) // 4 + INTERFRAME_BITS
-
+from can_dbc.timing import frame_bits
 
 _frame_bits = functools.cache(frame_bits)  # a handful of distinct frames, looked up per frame
 
@@ -86,7 +64,9 @@ BLOCK = 1000  # samples (plant steps or frames) buffered before they are folded 
 
 class Metrics:
     """Accumulates the run's figures; the tracking ones (tilt, heading and velocity error)
-    only after `settling_time`, the others over the whole run.
+    only after `settling_time`, the others over the whole run. A run that is not longer than
+    the settling time has no tracking figures: the summary gives them as None (null in
+    summary.json), never as a 0 that reads like a perfect run.
 
     Samples are buffered as tuples and folded into the figures a block at a time with numpy:
     per sample that is one tuple append instead of a dozen Python float operations, at 1 kHz
@@ -247,14 +227,15 @@ class Metrics:
         starts, loads = self.bus_load_series()
         worst = int(np.argmax(loads)) if len(loads) else None
         duration = self.end_time
+        settled = duration > self.settling_time  # the same test as the CLI's "n/a"
         return {
             "duration": duration,
             "settling_time": self.settling_time,
             "fell": self.fall_time is not None,
             "fall_time": self._fall_time,
-            "tilt": self.tilt.as_dict(),
-            "heading_error": self.heading_error.as_dict(),
-            "velocity_error": self.velocity_error.as_dict(),
+            "tilt": self.tilt.as_dict() if settled else None,
+            "heading_error": self.heading_error.as_dict() if settled else None,
+            "velocity_error": self.velocity_error.as_dict() if settled else None,
             "torque_peak": {name: s.peak for name, s in self.torque.items()},
             "control_effort": {name: s.square_integral for name, s in self.torque.items()},
             "friction_use_peak": self.friction_use_peak,

@@ -8,21 +8,20 @@ its figures by adding an entry, not code. The panels drawn are named in the PNG'
 own text chunks (`report_panels`), which is how a test knows what the figure holds.
 
 Drawn with matplotlib's Agg canvas directly (no pyplot), so it needs no display
-and leaves the caller's matplotlib backend alone. plant.csv is read a block of
-rows at a time and each signal reduced on the way to a min/max envelope of at
-most MAX_POINTS points (which keeps every peak that plain subsampling could
-drop), so drawing a 1000 s run takes no more memory than a 10 s one.
+and leaves the caller's matplotlib backend alone. The record is read with
+rig.record.reader, plant.csv a block of rows at a time, each signal reduced on
+the way to a min/max envelope of at most MAX_POINTS points (which keeps every
+peak that plain subsampling could drop), so drawing a 1000 s run takes no more
+memory than a 10 s one.
 """
 
 from __future__ import annotations
 
-import itertools
-import json
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import BinaryIO, Literal
+from typing import Literal
 
 import numpy as np
 from matplotlib.axes import Axes
@@ -30,6 +29,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from rig.record.metrics import Metrics
+from rig.record.reader import RecordCsv, RunReader
 from rig.scenario import Scenario
 
 MAX_POINTS = 5000
@@ -41,40 +41,6 @@ LOAD_BUDGET = 0.5  # worst-case bus load the message set must stay under (can-me
 PANEL_HEIGHT = 2.3  # inches per panel
 PANELS_KEY, CONTROLLER_KEY = "wiprig panels", "wiprig controller"  # report.png text chunks
 DEG = math.degrees(1.0)
-
-
-def _header(f: BinaryIO) -> list[str]:
-    return f.readline().decode().rstrip("\n").split(",")
-
-
-def _scan(path: Path) -> tuple[list[str], int]:
-    """(header, number of complete rows): a last line cut short by a crash is not a row."""
-    with open(path, "rb") as f:
-        header = _header(f)
-        rows = sum(chunk.count(b"\n") for chunk in iter(lambda: f.read(1 << 20), b""))
-    return header, rows
-
-
-def _check_columns(path: Path, header: Sequence[str], columns: Sequence[str]) -> None:
-    missing = [c for c in columns if c not in header]
-    if missing:
-        raise ValueError(f"{path}: no column(s) {missing}")
-
-
-def read_csv(path: Path, columns: Sequence[str] | None = None) -> dict[str, np.ndarray]:
-    """The named columns (all when None) of a record CSV, ignoring a last line cut short by a crash."""
-    header, rows = _scan(path)
-    columns = header if columns is None else list(columns)
-    _check_columns(path, header, columns)
-    if rows == 0:
-        return {c: np.empty(0) for c in columns}
-    data = np.loadtxt(path, delimiter=",", skiprows=1, max_rows=rows, usecols=[header.index(c) for c in columns], ndmin=2)
-    return {c: data[:, i] for i, c in enumerate(columns)}
-
-
-def read_plant_csv(path: Path, columns: Sequence[str]) -> dict[str, np.ndarray]:
-    """The named columns of plant.csv, ignoring a last line cut short by a crash."""
-    return read_csv(path, columns)
 
 
 def _bucket(rows: int, max_points: int) -> int:
@@ -113,36 +79,28 @@ def reduce_plant(path: Path, scenario: Scenario, columns: Sequence[str], derived
     a time. Blocks hold whole buckets, so the envelope is the one of the whole series; each block
     after the first starts with the previous one's last row, for the rates' backward difference.
     A derived signal whose inputs the record lacks is left out."""
-    header, rows = _scan(path)
+    plant = RecordCsv(path)
     columns = ["time", *(c for c in columns if c != "time")]
-    _check_columns(path, header, columns)
-    bucket = _bucket(rows, max_points)
-    block = bucket * max(1, block_rows // bucket)
+    bucket = _bucket(plant.rows, max_points)
     names = [*columns, *derived]
     pieces: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {n: [] for n in names}
     samples: dict[str, list[np.ndarray]] = {n: [] for n in names}
-    usecols = [header.index(c) for c in columns]
-    previous: np.ndarray | None = None
-    with open(path, "rb") as f:
-        f.readline()
-        for first in range(0, rows, block):
-            lines = itertools.islice(f, min(block, rows - first))  # exactly these rows, nothing read ahead
-            data = np.loadtxt(lines, delimiter=",", usecols=usecols, ndmin=2)
-            overlap = previous is not None
-            rows_here = np.vstack([previous, data]) if overlap else data
-            previous = data[-1:].copy()  # copies: a view would keep the whole block alive
-            values: dict[str, np.ndarray] = {c: rows_here[:, i] for i, c in enumerate(columns)}
-            for name in derived:
-                if name in pieces:
-                    try:
-                        values[name] = DERIVED[name](values, scenario)
-                    except KeyError:  # the record lacks an input of this signal
-                        del pieces[name], samples[name]
-            t = values["time"][overlap:]
-            for name in pieces:
-                y = values[name][overlap:]
-                pieces[name].append(_reduce(t, y, bucket))
-                samples[name].append(y[::bucket].copy())
+    previous: dict[str, np.ndarray] | None = None
+    for block in plant.blocks(columns, bucket * max(1, block_rows // bucket)):
+        overlap = previous is not None
+        values = dict(block) if previous is None else {c: np.concatenate([previous[c], block[c]]) for c in columns}
+        previous = {c: y[-1:].copy() for c, y in block.items()}  # copies: a view would keep the whole block alive
+        for name in derived:
+            if name in pieces:
+                try:
+                    values[name] = DERIVED[name](values, scenario)
+                except KeyError:  # the record lacks an input of this signal
+                    del pieces[name], samples[name]
+        t = values["time"][overlap:]
+        for name in pieces:
+            y = values[name][overlap:]
+            pieces[name].append(_reduce(t, y, bucket))
+            samples[name].append(y[::bucket].copy())
     empty = (np.empty(0), np.empty(0))
     return Reduced(
         envelopes={n: tuple(np.concatenate(a) for a in zip(*p)) if p else empty for n, p in pieces.items()},  # type: ignore[misc]
@@ -255,20 +213,17 @@ COMMON_PANELS = ("tilt", "heading", "speed", "torque", "friction", "bus")
 
 def write_report(folder: Path, scenario: Scenario, metrics: Metrics | None) -> Path:
     """Draw `folder/report.png`; the status (and error) in its title come from `folder/summary.json`."""
-    folder = Path(folder)
-    with open(folder / "plant.csv", "rb") as f:
-        header = _header(f)  # the columns to ask for (reduce_plant scans the rows)
-    summary_path = folder / "summary.json"
-    summary = json.loads(summary_path.read_text()) if summary_path.is_file() else {"status": "running"}
+    record = RunReader(folder)
+    header = record.plant.header  # the columns to ask for
+    summary = record.summary
     law = (summary.get("controller") or {}).get("name") or scenario.controller.name.replace("-", "_")
-    controller_csv = folder / "controller.csv"
-    internals = read_csv(controller_csv) if controller_csv.is_file() else None
+    internals = record.controller.read() if record.controller is not None else None
     panels = CONTROLLER_PANELS.get(law, ()) if internals is not None else ()
     lines = [line for p in panels for line in p.lines]
     columns = [*COLUMNS, *(c for c in OPTIONAL_COLUMNS if c in header),
                *(x.column for x in lines if x.source == "plant" and x.column in header)]  # fmt: skip
     derived = [x.column for x in lines if x.source == "derived"]
-    plant = reduce_plant(folder / "plant.csv", scenario, list(dict.fromkeys(columns)), list(dict.fromkeys(derived)))
+    plant = reduce_plant(record.plant.path, scenario, list(dict.fromkeys(columns)), list(dict.fromkeys(derived)))
 
     n = len(COMMON_PANELS) + len(panels)
     fig = Figure(figsize=(10, PANEL_HEIGHT * n), layout="constrained")
@@ -332,7 +287,7 @@ def write_report(folder: Path, scenario: Scenario, metrics: Metrics | None) -> P
         if ax.get_legend_handles_labels()[0]:
             ax.legend(loc="upper right", fontsize=8)
 
-    path = folder / "report.png"
+    path = record.folder / "report.png"
     names = [*COMMON_PANELS, *(p.name for p in panels)]
     fig.savefig(path, dpi=100, metadata={PANELS_KEY: " ".join(names), CONTROLLER_KEY: law})
     return path

@@ -1,12 +1,14 @@
-"""The run record: one folder per run that is readable however the run ended.
+"""The run record: one folder per run that is readable however the run ended
+(rig.record.reader reads it back).
 
     scenario.toml   the resolved scenario (load it again to repeat the run)
     bus.blf         every CAN frame with its timestamp (.asc / .mf4 by log_format), and a
                     marker per fault event (`marker`)
     plant.csv       time, every FMU input, every output: one row per step
+    controller.csv  an in-process controller's internals, one row per sample (`controller`)
     events.jsonl    {"time", "source", "name", "details"} per line
     summary.json    written at the end (layout below)
-    report.png      written at the end (rig/report.py), unless report=False
+    report.png      written at the end (rig.record.report), unless report=False
 
 plant.csv follows the FMI cross-check CSV conventions (comma separated, a
 header of variable names, Booleans as 0/1, floats at repr precision) and is

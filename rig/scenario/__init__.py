@@ -11,6 +11,7 @@ from rig.scenario.files import (
     list_scenarios,
     load_scenario,
     scenario_to_toml,
+    scenario_warnings,
     with_faults,
 )
 from rig.scenario.tables import PlantParameters, Scenario, model_info, plant_inputs
@@ -25,5 +26,6 @@ __all__ = [
     "model_info",
     "plant_inputs",
     "scenario_to_toml",
+    "scenario_warnings",
     "with_faults",
 ]

@@ -18,7 +18,7 @@ import tomli_w
 from pydantic import ValidationError
 
 from rig.errors import ScenarioError
-from rig.faults.catalogue import parse_fault
+from rig.faults import format_fault, parse_fault
 from rig.scenario.tables import PlantParameters, Scenario
 
 SCENARIOS = Path(__file__).resolve().parent / "library"
@@ -123,3 +123,11 @@ def with_faults(scenario: Scenario, texts: Iterable[str]) -> Scenario:
     data = scenario.model_dump()
     data["fault"] = [*data["fault"], *(parse_fault(text).model_dump() for text in texts)]
     return Scenario.model_validate(data)
+
+
+def scenario_warnings(scenario: Scenario) -> list[str]:
+    """What is allowed but almost certainly not meant: a fault whose window starts at or after
+    the end of the run never acts (a 60 s fault in a 20 s run is accepted, and said here)."""
+    end = scenario.rig.duration
+    return [f"fault {format_fault(f)} starts at {f.t_start:g} s, after the run's end at {end:g} s: it never acts"
+            for f in scenario.fault if f.t_start >= end]  # fmt: skip

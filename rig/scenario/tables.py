@@ -14,8 +14,10 @@ touching this module.
 
 from __future__ import annotations
 
+import difflib
 import functools
 import math
+import re
 from collections.abc import Callable, Sequence
 from typing import Annotated, Any, Literal
 
@@ -32,9 +34,10 @@ from pydantic import (
     model_validator,
 )
 
-from controllers.laws import LAWS
+from controllers.laws import ControllerError, check_params
 from controllers.reference import Reference, ReferenceProfile
-from rig.faults.catalogue import Fault
+from rig.faults import Fault
+from rig.plant.fmu import refusal
 from rig.plant.resources import variables_path
 from rig.plant.variables import ModelInfo, load_model_info
 
@@ -266,15 +269,20 @@ class RigTable(_Table):
 
 
 class ControllerTable(_Table):
-    name: str = "lqr"  # a law of controllers.laws.LAWS, or "external" (a node already on the bus)
+    name: str = "lqr"  # a law (controllers.laws: a shipped name, an entry point, module:Class, file.py:Class) or "external"
     rate_hz: PositiveFloat = 200.0
     params: dict[str, Any] = {}  # passed to the controller as is
     stop_sending_at: NonNegativeFloat | None = None  # the node goes silent then (a crash), for watchdog tests [s]
 
     @model_validator(mode="after")
     def _known_law(self) -> ControllerTable:
-        if self.name not in (*LAWS, "external"):
-            raise _field_error("name", f"unknown controller {self.name!r}; one of {[*LAWS, 'external']}")
+        if self.name == "external":
+            return self
+        try:
+            check_params(self.name, self.params)
+        except ControllerError as e:
+            field = "params" if "parameter" in str(e) else "name"
+            raise _field_error(field, str(e)) from None
         return self
 
 
@@ -298,6 +306,31 @@ class Scenario(_Table):
     def model_post_init(self, context: Any) -> None:
         self._reference = ReferenceProfile.from_table(self.reference.model_dump(), self.plant.theta_0)
         self._disturbances = _DisturbanceBank(self.disturbance, plant_inputs())
+
+    @model_validator(mode="after")
+    def _controller_model_names_plant_parameters(self) -> Scenario:
+        """`[controller] params.model` is what the law believes of the plant: FMU parameter names only."""
+        model = self.controller.params.get("model", {})
+        if not isinstance(model, dict):
+            raise _field_error("controller.params.model", "must be a table of plant parameters")
+        for name in model:
+            if name not in PlantParameters.model_fields:
+                close = difflib.get_close_matches(name, PlantParameters.model_fields, n=1)
+                hint = f" (did you mean {close[0]}?)" if close else ""
+                raise _field_error(f"controller.params.model.{name}", "unknown plant parameter" + hint)
+        return self
+
+    @model_validator(mode="after")
+    def _plant_the_fmu_takes(self) -> Scenario:
+        """Ask the FMU itself whether it takes these parameters (its rule, not a copy of it),
+        so a conflict is a scenario error naming the fields, not a failure at the first step."""
+        problem = refusal(self.plant.model_dump())
+        if problem is None:
+            return self
+        names = [n for n in PlantParameters.model_fields if re.search(rf"\b{n}\b", problem)]
+        fields = ", ".join(f"plant.{n}" for n in names) or "plant"
+        hint = f"; set {' and '.join(f'plant.{n}' for n in names)} together" if len(names) > 1 else ""
+        raise _field_error(fields, f"the plant FMU refuses these values: {problem}{hint}")
 
     def __eq__(self, other: object) -> bool:
         """Equal values: the precomputed signal tables are derived from them, not compared."""

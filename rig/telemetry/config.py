@@ -10,6 +10,7 @@ names another endpoint or a Zenoh config file. `config_json(cfg)` (or
 from __future__ import annotations
 
 import json
+import re
 import socket
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
@@ -159,7 +160,12 @@ def zenoh_config(cfg: TelemetryConfig) -> zenoh.Config:
     mode / listen / connect stand unless cfg's differ from the defaults.
     """
     if cfg.config_file is not None:
-        config = zenoh.Config.from_file(str(cfg.config_file))
+        if not Path(cfg.config_file).is_file():
+            raise TelemetryError(f"Zenoh config file {cfg.config_file} not found")
+        try:
+            config = zenoh.Config.from_file(str(cfg.config_file))
+        except zenoh.ZError as e:
+            raise TelemetryError(f"Zenoh config file {cfg.config_file}: {zenoh_message(e)}") from None
     else:
         config = zenoh.Config()
     defaults = zenoh.Config()
@@ -218,6 +224,14 @@ def key_chunk(text: str, what: str) -> str:
 
 
 
+def zenoh_message(error: BaseException | None) -> str:
+    """Zenoh's error text without the Rust source locations it appends (`at /.../lib.rs:1507.`)
+    and its JSON5 wrapping: what a user needs is what was wrong, in one line."""
+    text = re.sub(r"\s+at \S+\.rs:\d+\.?", "", str(error))
+    text = re.sub(r'^Json5Err\(Message \{ msg: "(.*?)", location: .*$', r"\1", text)
+    return " ".join(text.split())
+
+
 def open_session(cfg: TelemetryConfig, attempts: int = 3) -> tuple[zenoh.Session, list[str]]:
     """Probe the listen ports, open Zenoh; on a port lost to a race, probe again from the next one."""
     listen = list(cfg.listen)
@@ -227,7 +241,7 @@ def open_session(cfg: TelemetryConfig, attempts: int = 3) -> tuple[zenoh.Session
         try:
             config = zenoh_config(replace(cfg, listen=resolved))
         except (zenoh.ZError, ValueError, OSError) as e:
-            raise TelemetryError(f"Zenoh config refused: {e}") from e
+            raise TelemetryError(f"Zenoh config refused: {zenoh_message(e)}") from e
         try:
             return zenoh.open(config), resolved
         except zenoh.ZError as e:
@@ -235,7 +249,7 @@ def open_session(cfg: TelemetryConfig, attempts: int = 3) -> tuple[zenoh.Session
             if "listen" not in str(e).lower() and "address" not in str(e).lower():
                 break
             listen = [_bump(e) for e in resolved]
-    raise TelemetryError(f"could not open Zenoh ({', '.join(listen) or 'no listen'}): {last}") from last
+    raise TelemetryError(f"could not open Zenoh ({', '.join(listen) or 'no listen'}): {zenoh_message(last)}") from last
 
 
 def _bump(endpoint: str) -> str:

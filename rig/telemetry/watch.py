@@ -79,23 +79,31 @@ def session_config(args: argparse.Namespace) -> Any:
     return config
 
 
-def find_rig(session: Any, timeout: float) -> str | None:
-    """The id of the first rig whose liveliness token is seen within timeout."""
-    found: list[str] = []
-    seen = threading.Event()
+class RigFinder:
+    """Discovers rigs by their liveliness tokens (wiprig/<id>/alive): the id of the first one seen.
 
-    def on_token(sample: Any) -> None:
+    One subscriber serves a whole wait, however many calls it is split into (the live view waits
+    a refresh period at a time): the tokens already there come as the subscriber's history, once
+    and after a round trip, so a subscriber declared for each call could miss them every time."""
+
+    def __init__(self, session: Any) -> None:
+        self.rig: str | None = None
+        self._seen = threading.Event()
+        self._sub = session.liveliness().declare_subscriber("wiprig/*/alive", self._on_token, history=True)
+
+    def _on_token(self, sample: Any) -> None:  # a Zenoh thread
         parts = str(sample.key_expr).split("/")
-        if len(parts) == 3 and str(sample.kind).endswith("PUT") and not found:
-            found.append(parts[1])
-            seen.set()
+        if len(parts) == 3 and str(sample.kind).endswith("PUT") and not self._seen.is_set():
+            self.rig = parts[1]
+            self._seen.set()
 
-    sub = session.liveliness().declare_subscriber("wiprig/*/alive", on_token, history=True)
-    try:
-        seen.wait(timeout)
-    finally:
-        sub.undeclare()
-    return found[0] if found else None
+    def wait(self, timeout: float) -> str | None:
+        """The first rig seen, waiting up to timeout for one; None if none came yet."""
+        self._seen.wait(max(timeout, 0.0))
+        return self.rig
+
+    def close(self) -> None:
+        self._sub.undeclare()
 
 
 def query_scenario(session: Any, rig: str | None, timeout: float, fmt: str | None = None) -> str | None:
@@ -162,9 +170,7 @@ class Watcher:
         self.ended = threading.Event()
         self.recorder = Recorder(args.record) if args.record else None
         self._subs: list[Any] = []
-        self._finder: Any = None
-        self._found = threading.Event()
-        self._found_rig = ""
+        self._finder: RigFinder | None = None  # while waiting for a rig to show up (no --rig)
 
     # subscriptions
 
@@ -235,24 +241,17 @@ class Watcher:
         """Attach to --rig, or to the first rig whose liveliness token shows up before deadline."""
         if self._subs:
             return True
-        if self.rig is not None:
-            self._attach(self.rig)
-            return True
-        if self._finder is None:  # one subscriber for the whole wait: history comes once, after a round trip
-            self._finder = self.session.liveliness().declare_subscriber("wiprig/*/alive", self._on_any_token,
-                                                                        history=True)  # fmt: skip
-        if not self._found.wait(max(deadline - time.monotonic(), 0.0)):
-            return False
-        self._finder.undeclare()
-        print(f"rig {self._found_rig}", file=sys.stderr)
-        self._attach(self._found_rig)
+        rig = self.rig
+        if rig is None:
+            if self._finder is None:
+                self._finder = RigFinder(self.session)
+            rig = self._finder.wait(deadline - time.monotonic())
+            if rig is None:
+                return False
+            self._finder.close()
+            print(f"rig {rig}", file=sys.stderr)
+        self._attach(rig)
         return True
-
-    def _on_any_token(self, sample: Any) -> None:
-        parts = str(sample.key_expr).split("/")
-        if len(parts) == 3 and str(sample.kind).endswith("PUT") and not self._found.is_set():
-            self._found_rig = parts[1]
-            self._found.set()
 
     def _once(self) -> int:
         deadline = time.monotonic() + self.args.timeout

@@ -1,28 +1,28 @@
-"""A finished run as a test sees it, and assertions that read like requirements.
+"""The run assertions behind the pytest plugin (rig.testing.plugin): a finished run as a
+test sees it, and requirements on it that read like requirements.
 
     run.signal("alpha").after(2.0).stays_within(0.05)
     run.frame("Get_Encoder_Estimates").arrives_every(0.005, tolerance=0.05)
     run.drive("left").is_idle_within(0.15, after=3.0)
 
-A failing requirement says what was required, what happened, when, and where
-the record is, so the failure is readable without opening the files.
+The record is read with rig.record.reader, as the report and `wiprig compare` read it.
+A failing requirement says what was required, what happened, when, and where the
+record is, so the failure is readable without opening the files.
 """
 
 from __future__ import annotations
 
 import functools
-import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import can
-import cantools
 import numpy as np
 
-from can_dbc import DBC_DIR
+from can_dbc.codec import rig_database
+from rig.record.reader import RunReader, Stream
 
-AXIS = {"left": 8, "right": 9}
+AXIS = rig_database().drive_nodes()  # {"left": 8, "right": 9}, from the DBC
 
 
 class RequirementError(AssertionError):
@@ -33,41 +33,27 @@ class Run:
     """Signals by FMU name, frames by DBC message name, events and the summary of one record."""
 
     def __init__(self, folder: Path) -> None:
-        self.folder = Path(folder)
-        self.summary: dict[str, Any] = json.loads((self.folder / "summary.json").read_text())
+        self.record = RunReader(folder)
+        self.folder = self.record.folder
+        self.summary: dict[str, Any] = self.record.summary
 
     @functools.cached_property
     def signals(self) -> dict[str, np.ndarray]:
-        data = np.genfromtxt(self.folder / "plant.csv", delimiter=",", names=True)
-        return {n: data[n] for n in data.dtype.names}
+        """Every column of plant.csv."""
+        return self.record.plant.read()
 
-    @functools.cached_property
-    def frames(self) -> dict[str, list[tuple[float, dict[str, float]]]]:
-        """Decoded data frames by message name (cantools and the project's DBC), in time order."""
-        db = cantools.database.Database()
-        for f in sorted(DBC_DIR.glob("*.dbc")):
-            db.add_dbc_file(f)
-        out: dict[str, list[tuple[float, dict[str, float]]]] = {}
-        log = next(self.folder.glob("bus.*"))
-        for msg in can.LogReader(str(log)):
-            if msg.is_error_frame or msg.is_remote_frame:
-                continue
-            try:
-                m = db.get_message_by_frame_id(msg.arbitration_id)
-                values = m.decode(msg.data, decode_choices=False)
-            except (KeyError, ValueError, cantools.database.DecodeError):
-                continue  # unknown or malformed: counted in the summary, not a signal
-            out.setdefault(m.name, []).append((msg.timestamp, values))
-        return out
+    @property
+    def frames(self) -> dict[str, Stream]:
+        """Decoded data frames by message name, in time order (RunReader.frames)."""
+        return self.record.frames
 
-    @functools.cached_property
+    @property
     def events(self) -> list[dict[str, Any]]:
-        lines = (self.folder / "events.jsonl").read_text().splitlines()
-        return [json.loads(line) for line in lines if line.strip()]
+        return self.record.events
 
     def signal(self, name: str) -> SignalRequirement:
         if name not in self.signals:
-            raise KeyError(f"no signal {name!r} in {self.folder / 'plant.csv'}; there are {sorted(self.signals)}")
+            raise KeyError(f"no signal {name!r} in {self.record.plant.path}; there are {sorted(self.signals)}")
         return SignalRequirement(self, name, self.signals["time"], self.signals[name])
 
     def frame(self, name: str) -> FrameRequirement:
@@ -139,7 +125,7 @@ class SignalRequirement:
 class FrameRequirement:
     run: Run
     name: str
-    streams: dict[str, list[tuple[float, dict[str, float]]]]
+    streams: dict[str, Stream]
 
     def arrives_every(self, period: float, tolerance: float = 0.05) -> None:
         """Every interval between consecutive frames within period * (1 +/- tolerance)."""
@@ -159,11 +145,11 @@ class FrameRequirement:
 class DriveRequirement:
     run: Run
     side: str
-    heartbeats: list[tuple[float, dict[str, float]]]
+    heartbeats: Stream
 
     def is_idle_within(self, delay: float, after: float) -> None:
         """The drive reports IDLE (Heartbeat Axis_State 1) no later than `delay` after `after`."""
-        idle = self.run_db_idle()
+        idle = rig_database().choice(f"Axis{AXIS[self.side]}_Heartbeat", "Axis_State", "IDLE")
         late = [(t, v) for t, v in self.heartbeats if t >= after]
         first = next((t for t, v in late if v["Axis_State"] == idle), None)
         if first is None or first - after > delay:
@@ -171,9 +157,3 @@ class DriveRequirement:
             raise self.run.fail(
                 f"the {self.side} drive must be IDLE within {delay * 1e3:g} ms after t = {after:g} s, but was {seen}"
             )
-
-    @staticmethod
-    def run_db_idle() -> int:
-        db = cantools.database.load_file(DBC_DIR / "odrive_cansimple.dbc")
-        choices = db.get_message_by_name("Axis8_Heartbeat").get_signal_by_name("Axis_State").choices
-        return next(int(k) for k, v in choices.items() if str(v) == "IDLE")

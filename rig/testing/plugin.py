@@ -22,13 +22,14 @@ import shlex
 import shutil
 import subprocess
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
 import pytest
 
 from rig.loop.run import run_scenario
-from rig.scenario import load_scenario
+from rig.errors import WiprigError
+from rig.scenario import load_scenario, with_faults
 from rig.testing.assertions import Run
 
 COMMAND_READY = 300.0  # s a controller process may take to say it is on the bus (imports in a slow guest)
@@ -45,33 +46,44 @@ def pytest_addoption(parser: pytest.Parser) -> None:
 
 
 def pytest_configure(config: pytest.Config) -> None:
-    config.addinivalue_line("markers", "rig_scenario(name, *overrides): the scenario that rig_run runs")
+    config.addinivalue_line("markers", "rig_scenario(name, *overrides, faults=[...]): the scenario that rig_run runs")
 
 
 @pytest.fixture
 def rig_run(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Callable[..., Run]]:
-    """rig_run(scenario=None, *overrides) -> Run: runs the scenario (default: the test's
-    rig_scenario marker) with the command line's bus, mode and controller."""
+    """rig_run(scenario=None, *overrides, faults=()) -> Run: runs the scenario (default: the
+    test's rig_scenario marker, with its overrides and its `faults=[...]` in `--fault` syntax)
+    with the command line's bus, mode and controller. A scenario, fault or set-up the rig
+    refuses fails the test with the rig's one-line message."""
     opt = request.config.getoption
     marker = request.node.get_closest_marker("rig_scenario")
     runs: list[Path] = []
 
-    def run(scenario: str | Path | None = None, *overrides: str) -> Run:
+    def run(scenario: str | Path | None = None, *overrides: str, faults: Sequence[str] = ()) -> Run:
         name = scenario or (marker.args[0] if marker else "default")
-        given = [*(marker.args[1:] if marker and scenario is None else ()), *overrides]
+        from_marker = marker is not None and scenario is None
+        given = [*(marker.args[1:] if from_marker else ()), *overrides]
+        fault_texts = [*(marker.kwargs.get("faults", ()) if from_marker else ()), *faults]
         cli = [f"bus.interface={opt('--rig-interface')!r}"] if opt("--rig-interface") else []
         cli += [f"bus.channel={opt('--rig-channel')!r}"] if opt("--rig-channel") else []
         cli += [f"rig.mode={opt('--rig-mode')!r}"] if opt("--rig-mode") else []
-        s = load_scenario(name, [*given, *cli])
-        folder = tmp_path / f"run{len(runs)}"
         controller = opt("--rig-controller")
+        if controller and not controller.startswith("cmd:"):  # a law or "external": checked with the scenario
+            cli.append(f"controller.name={controller!r}")
+        folder = tmp_path / f"run{len(runs)}"
         proc = None
-        if controller and controller.startswith("cmd:"):
-            scenario_args = " ".join(shlex.quote(a) for a in ["--scenario", str(name), *sum((["--set", o] for o in given), [])])
-            proc = start_controller(shlex.split(controller[4:].replace("{scenario}", scenario_args)))
-            controller = "external"
         try:
-            result = run_scenario(s, controller=controller, out=folder)
+            s = with_faults(load_scenario(name, [*given, *cli]), fault_texts)
+            if controller and controller.startswith("cmd:"):
+                if s.bus.interface == "virtual":
+                    raise WiprigError(f"--rig-controller {controller!r} starts a process, which cannot reach the rig's "
+                                      "in-process virtual bus: give --rig-interface socketcan --rig-channel vcan0 "
+                                      "(or another bus both processes share)")  # fmt: skip
+                args = ["--scenario", str(name), *(a for o in [*given, *cli] for a in ("--set", o))]
+                proc = start_controller(shlex.split(controller[4:].replace("{scenario}", shlex.join(args))))
+            result = run_scenario(s, controller="external" if proc else None, out=folder)
+        except WiprigError as e:
+            pytest.fail(f"rig run refused: {e}", pytrace=False)
         finally:
             if proc is not None:
                 proc.terminate()
@@ -107,9 +119,9 @@ def start_controller(command: list[str]) -> subprocess.Popen:
         if line.startswith("controller "):
             return proc
         if not line and proc.poll() is not None:
-            raise RuntimeError(f"controller command {command} exited with {proc.returncode} before it was ready")
+            raise WiprigError(f"controller command {shlex.join(command)} exited with {proc.returncode} before it was ready")
     proc.kill()
-    raise RuntimeError(f"controller command {command} was not ready within {COMMAND_READY:g} s")
+    raise WiprigError(f"controller command {shlex.join(command)} was not ready within {COMMAND_READY:g} s")
 
 
 def _attach(request: pytest.FixtureRequest, i: int, folder: Path, summary: dict) -> None:

@@ -1,10 +1,11 @@
 """`wiprig compare`: every controller on the same scenarios, one Markdown table and one figure.
 
 Each (scenario, controller) pair is a full rig run over the bus, recorded under
-DIR/runs/<scenario>--<controller>/, then scored from its plant.csv alone, so the
-figures mean the same for every law (a law's own internals differ). A run that
-falls, stops with an error or cannot even start is a row of the table, not a crash:
-comparing controllers is mostly about the ones that fail.
+DIR/runs/<scenario>--<controller>/, then scored from its record alone (plant.csv,
+and scenario.toml for the references), so the figures mean the same for every law
+(a law's own internals differ). A run that falls, stops with an error or cannot
+even start is a row of the table, not a crash: comparing controllers is mostly
+about the ones that fail.
 
 A scenario's `[controller] params` belong to the scenario's own controller; another
 law runs with TUNINGS (its rig tuning, where its defaults cannot run at 200 Hz) and
@@ -26,7 +27,8 @@ from matplotlib.figure import Figure
 
 from controllers.laws import LAWS
 from rig.loop.run import SETTLING_TIME, run_scenario
-from rig.record.report import distance, read_csv, references
+from rig.record.reader import RunReader
+from rig.record.report import distance, references
 from rig.scenario import Scenario, load_scenario
 
 SCENARIOS = ("default", "li-zhang-2010", "dao-2019")
@@ -79,9 +81,11 @@ def settling_time(t: np.ndarray, y: np.ndarray, band: float) -> float:
     return math.inf if last == len(t) - 1 else float(t[last + 1])
 
 
-def score_record(folder: Path, scenario: Scenario) -> dict[str, float]:
-    """The table's figures from a record's plant.csv (the scenario gives the references and r)."""
-    p = read_csv(folder / "plant.csv", PLANT_COLUMNS)
+def score_record(folder: Path) -> dict[str, float]:
+    """The table's figures from a record's plant.csv; its resolved scenario gives the references and r."""
+    record = RunReader(folder)
+    p = record.plant.read(PLANT_COLUMNS)
+    scenario = record.scenario
     t = p["time"]
     if len(t) < 2:
         return {}
@@ -112,7 +116,7 @@ def score_record(folder: Path, scenario: Scenario) -> dict[str, float]:
 
 def with_controller(scenario: Scenario, name: str, duration: float | None = None, faults: Sequence[Any] = ()) -> Scenario:
     """`scenario` run by `name`: its own params if it is the scenario's controller, else TUNINGS
-    plus the scenario's model; telemetry off (a comparison publishes nothing); `faults` (rig.faults.catalogue
+    plus the scenario's model; telemetry off (a comparison publishes nothing); `faults` (rig.faults
     entries) added to the scenario's own."""
     doc = scenario.model_dump()
     params = doc["controller"]["params"]
@@ -136,13 +140,13 @@ def run_and_score(base: Scenario, name: str, folder: Path, duration: float | Non
         metrics = result.summary.get("metrics") or {}
         score.status, score.error = result.summary["status"], result.summary.get("error")
         score.fall_time = metrics.get("fall_time")
-        score.figures = score_record(folder, scenario)
+        score.figures = score_record(folder)
     except Exception as e:  # noqa: BLE001 - a law that cannot start (bad params, no design) is a result
         score.error = f"{type(e).__name__}: {e}"
         folder.mkdir(parents=True, exist_ok=True)
         (folder / "error.txt").write_text(traceback.format_exc())
         if (folder / "plant.csv").is_file():
-            score.figures = score_record(folder, base)
+            score.figures = score_record(folder)
     return score
 
 

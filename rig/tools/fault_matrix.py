@@ -21,12 +21,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from controllers.laws import LAWS, ControllerError
-from rig.faults.catalogue import FaultError, format_fault, parse_fault, validate_fault
+from controllers.laws import LAWS, ControllerError, law_names
+from rig.faults import FaultError, format_fault, parse_fault, validate_fault
 from rig.scenario import Scenario, load_scenario
 from rig.tools.compare import FIGURES, Score, outcome, run_and_score
 
-STANDARD_FAULTS = Path(__file__).resolve().parent / "sets" / "standard.toml"
+STANDARD_FAULTS = Path(__file__).resolve().parents[1] / "faults" / "sets" / "standard.toml"
 DURATION = 8.0  # [s] of every run: the standard faults start at 3 s
 BASELINE = "(no fault)"
 UNCHANGED = 1e-9  # a relative change below this is no change (the baseline is repeated exactly)
@@ -130,7 +130,7 @@ def fault_matrix(
     records under out/runs/ (without report.png: a matrix is a few hundred runs)."""
     out = Path(out)
     entries = [parse_fault(f) if isinstance(f, str) else f for f in (fault_set() if faults is None else faults)]
-    unknown = [c for c in controllers if c not in LAWS]
+    unknown = [c for c in controllers if c not in law_names() and ":" not in c]
     if unknown or not controllers:
         raise ControllerError(f"controllers {unknown or list(controllers)}: choose from {list(LAWS)}")
     if not entries:

@@ -1,0 +1,140 @@
+"""A run record read back: the one reader behind the report, the pytest run assertions and
+`wiprig compare`, so that every part of the rig sees a record the same way.
+
+    record = RunReader(folder)
+    record.summary                                  summary.json
+    record.scenario                                 scenario.toml: the resolved scenario, as run
+    record.plant.read(["time", "alpha"])            plant.csv columns by name, every row
+    for block in record.plant.blocks(columns, 20_000): ...   or a block of rows at a time
+    record.controller                               controller.csv (a law's internals), or None
+    record.events                                   events.jsonl, one dict per event
+    record.frames                                   the bus log's data frames, decoded
+
+A record is readable however its run ended (rig.record.writer says how it is written): a
+last CSV line cut short by a crash is not a row, and a record without summary.json is one
+whose run has not closed. plant.csv holds every FMU input and output at every step (about
+0.4 MB per simulated second at 1 kHz), so what only reduces it (the report) reads it in
+blocks: memory stays flat whatever the run's length.
+"""
+
+from __future__ import annotations
+
+import functools
+import itertools
+import json
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+from typing import Any
+
+import can
+import cantools
+import numpy as np
+
+from can_dbc.codec import rig_database
+from rig.scenario import Scenario, load_scenario
+
+Stream = list[tuple[float, dict[str, float]]]  # one message's decoded frames: (time, signal values)
+
+
+class RecordCsv:
+    """One of a record's CSV files (plant.csv, controller.csv): a header of column names, then
+    rows of numbers. Its rows are counted once, on first use, and only whole lines count: the
+    writer ends every row with a newline, so a line without one was cut short by a crash."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = Path(path)
+        with open(self.path, "rb") as f:
+            self.header: list[str] = f.readline().decode().rstrip("\n").split(",")
+
+    @functools.cached_property
+    def rows(self) -> int:
+        with open(self.path, "rb") as f:
+            f.readline()
+            return sum(chunk.count(b"\n") for chunk in iter(lambda: f.read(1 << 20), b""))
+
+    def read(self, columns: Sequence[str] | None = None) -> dict[str, np.ndarray]:
+        """The named columns (all when None), every row."""
+        columns, usecols = self._columns(columns)
+        if self.rows == 0:
+            return {c: np.empty(0) for c in columns}
+        data = np.loadtxt(self.path, delimiter=",", skiprows=1, max_rows=self.rows, usecols=usecols, ndmin=2)
+        return {c: data[:, i] for i, c in enumerate(columns)}
+
+    def blocks(self, columns: Sequence[str], block_rows: int) -> Iterator[dict[str, np.ndarray]]:
+        """The named columns `block_rows` rows at a time (the last block may hold fewer), parsing
+        no row ahead of its block: one block in memory, whatever the file's length."""
+        columns, usecols = self._columns(columns)
+        with open(self.path, "rb") as f:
+            f.readline()
+            for first in range(0, self.rows, block_rows):
+                lines = itertools.islice(f, min(block_rows, self.rows - first))
+                data = np.loadtxt(lines, delimiter=",", usecols=usecols, ndmin=2)
+                yield {c: data[:, i] for i, c in enumerate(columns)}
+
+    def _columns(self, columns: Sequence[str] | None) -> tuple[list[str], list[int]]:
+        """(names, their indices in the header); every name must be a column."""
+        names = self.header if columns is None else list(columns)
+        missing = [c for c in names if c not in self.header]
+        if missing:
+            raise ValueError(f"{self.path}: no column(s) {missing}")
+        return names, [self.header.index(c) for c in names]
+
+
+def read_csv(path: Path, columns: Sequence[str] | None = None) -> dict[str, np.ndarray]:
+    """The named columns (all when None) of a record CSV, every whole row."""
+    return RecordCsv(path).read(columns)
+
+
+class RunReader:
+    """The files of one run folder, each read on first use and kept (a record is read after its
+    run, so it does not change under the reader)."""
+
+    def __init__(self, folder: Path) -> None:
+        self.folder = Path(folder)
+
+    @functools.cached_property
+    def summary(self) -> dict[str, Any]:
+        """summary.json; {"status": "running"} while there is none (it is written when the run closes)."""
+        path = self.folder / "summary.json"
+        return json.loads(path.read_text()) if path.is_file() else {"status": "running"}
+
+    @functools.cached_property
+    def scenario(self) -> Scenario:
+        return load_scenario(self.folder / "scenario.toml")
+
+    @functools.cached_property
+    def plant(self) -> RecordCsv:
+        return RecordCsv(self.folder / "plant.csv")
+
+    @functools.cached_property
+    def controller(self) -> RecordCsv | None:
+        """controller.csv, which only a run with an in-process controller has."""
+        path = self.folder / "controller.csv"
+        return RecordCsv(path) if path.is_file() else None
+
+    @functools.cached_property
+    def events(self) -> list[dict[str, Any]]:
+        lines = (self.folder / "events.jsonl").read_text().splitlines()
+        return [json.loads(line) for line in lines if line.strip()]
+
+    @functools.cached_property
+    def frames(self) -> dict[str, Stream]:
+        """The bus log's data frames by DBC message name, in time order, decoded with the rig's
+        DBC files (a value-table signal as its number, not its label). Error and remote frames
+        carry no signals, and a frame no message describes or a malformed one is left out: the
+        summary's bus figures count those."""
+        db = rig_database()
+        out: dict[str, Stream] = {}
+        log = next(self.folder.glob("bus.*"), None)
+        if log is None:
+            raise FileNotFoundError(f"no bus log (bus.blf, .asc or .mf4) in {self.folder}")
+        for msg in can.LogReader(str(log)):
+            if msg.is_error_frame or msg.is_remote_frame:
+                continue
+            try:
+                m = db.message_by_id(msg.arbitration_id)
+                values = m.decode(msg.data, decode_choices=False)
+            except (KeyError, ValueError, cantools.database.DecodeError):
+                continue
+            out.setdefault(m.name, []).append((msg.timestamp, values))
+        return out
