@@ -50,19 +50,21 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rig-id", default=None, help="publish internals on wiprig/<rig-id>/controller/<name> over Zenoh")
     p.add_argument("--zenoh-connect", action="append", metavar="ENDPOINT", help="the rig's (or a router's) Zenoh endpoint")
     args = p.parse_args(argv)
+    telemetry = None
     try:
         doc = resolved_scenario(args.scenario, args.set)
         config = NodeConfig.from_scenario(doc, args.controller)
         bus_table = doc["bus"]
         settings = _BusSettings(args.interface or bus_table["interface"], args.channel or bus_table["channel"],
                                 bus_table["bitrate"])  # fmt: skip
-        bus = open_bus(settings)
-        telemetry = None
         if args.rig_id:  # a peer that listens nowhere: it joins the rig's session or a router
             from controllers.telemetry import NodeTelemetry
 
             telemetry = NodeTelemetry(args.rig_id, args.zenoh_connect or [DEFAULT_CONNECT])
+        bus = open_bus(settings)  # last: nothing after it can fail and leave it open
     except WiprigError as e:
+        if telemetry is not None:
+            telemetry.close()
         print(f"controllers: {e}", file=sys.stderr)
         return e.exit_code
     stop = threading.Event()
@@ -97,7 +99,8 @@ def resolved_scenario(scenario: str, overrides: list[str]) -> dict[str, Any]:
     if out.returncode == 0:
         return json.loads(out.stdout)
     if "No module named rig" not in out.stderr:
-        raise WiprigError(out.stderr.strip().splitlines()[-1] if out.stderr.strip() else f"scenario {scenario!r}: refused")
+        last = out.stderr.strip().splitlines()[-1] if out.stderr.strip() else f"scenario {scenario!r}: refused"
+        raise WiprigError(last.removeprefix("wiprig scenario: "))
     path = Path(scenario)
     if overrides or not path.is_file():
         raise WiprigError(f"scenario {scenario!r}: no rig installed here to resolve it; give a resolved scenario file")

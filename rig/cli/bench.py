@@ -7,6 +7,7 @@ import json
 import sys
 from dataclasses import replace
 
+from rig.cli.options import positive_int
 from rig.tools import bench
 from rig.tools.bench import FULL, QUICK, missed, run_bench, table
 
@@ -28,6 +29,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--quick", action="store_true", help="3 repeats and short runs (for tests)")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
     p.add_argument("--check", action="store_true", help="exit 1 if a target is missed")
-    p.add_argument("--repeats", type=int, help="repeats of A to E (default 5, --quick 3)")
-    p.add_argument("--scale-repeats", type=int, help="repeats of each F run (default 1)")
+    p.add_argument("--repeats", type=positive_int, help="repeats of A to E (default 5, --quick 3)")
+    p.add_argument("--scale-repeats", type=positive_int, help="repeats of each F run (default 1)")
     p.set_defaults(func=_cli)

@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 
 from controllers.laws import LAWS, law_argument
+from rig.cli.options import positive_float
 from rig.tools.compare import SCENARIOS, compare
 
 
@@ -22,7 +23,7 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
                    help=f"scenario names or TOML files (default: {' '.join(SCENARIOS)})")  # fmt: skip
     c.add_argument("--controllers", nargs="+", default=list(LAWS), type=law_argument, metavar="CONTROLLER",
                    help=f"controllers (default: {' '.join(LAWS)})")  # fmt: skip
-    c.add_argument("--duration", type=float, help="simulated seconds of every run (default: each scenario's)")
+    c.add_argument("--duration", type=positive_float, help="simulated seconds of every run (default: each scenario's)")
     c.add_argument("--out", type=Path, default=Path("compare"), help="output folder (default: compare/)")
     c.add_argument("--quiet", action="store_true", help="no line per run")
     c.set_defaults(func=_run)

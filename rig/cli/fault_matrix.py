@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 
 from controllers.laws import LAWS, law_argument
+from rig.cli.options import positive_float
 from rig.faults import parse_fault
 from rig.tools.fault_matrix import DURATION, STANDARD_FAULTS, fault_matrix, fault_set
 
@@ -27,7 +28,7 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
                    help="TOML file of [[fault]] tables (default: the standard set, one fault of each kind)")  # fmt: skip
     m.add_argument("--fault", action="append", default=[], metavar="SPEC",
                    help="a fault to run instead of the set, e.g. bus_off:t=3+0.3 (repeatable; docs/faults.md)")  # fmt: skip
-    m.add_argument("--duration", type=float, default=DURATION, help=f"simulated seconds of every run (default: {DURATION:g})")
+    m.add_argument("--duration", type=positive_float, default=DURATION, help=f"simulated seconds of every run (default: {DURATION:g})")
     m.add_argument("--out", type=Path, default=Path("fault-matrix"), help="output folder (default: fault-matrix/)")
     m.add_argument("--quiet", action="store_true", help="no line per run")
     m.set_defaults(func=_run)

@@ -13,6 +13,24 @@ import argparse
 from rig.telemetry.config import DEFAULT_LISTEN, TelemetryConfig
 
 
+def positive_float(text: str) -> float:
+    """argparse `type=` for durations and rates: a number above zero, or a usage error naming it."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be above zero")
+    return value
+
+
+def positive_int(text: str) -> int:
+    """argparse `type=` for counts: a whole number above zero."""
+    if not text.isdigit() or int(text) == 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be a whole number above zero")
+    return int(text)
+
+
 def add_scenario_arguments(p: argparse.ArgumentParser) -> None:
     """The scenario, its overrides and its faults."""
     p.add_argument("scenario", nargs="?", default="default", help="scenario name or TOML file (default: default)")

@@ -13,6 +13,7 @@ from rig.cli.options import (
     add_scenario_arguments,
     add_telemetry_arguments,
     bus_overrides,
+    positive_float,
     telemetry_config,
 )
 
@@ -25,7 +26,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         "external: serve whatever node is on the bus")  # fmt: skip
     add_bus_arguments(r)
     r.add_argument("--mode", choices=["lockstep", "realtime"])
-    r.add_argument("--duration", type=float, help="simulated seconds")
+    r.add_argument("--duration", type=positive_float, help="simulated seconds")
     r.add_argument("--seed", type=int)
     r.add_argument("--out", type=Path, help="record folder (default: runs/<time>-<scenario>/)")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -96,8 +97,25 @@ def summary_text(s: dict) -> str:
     if rt:
         lines.append(f"  lateness p50 {rt['p50_us']:.0f} us, p99 {rt['p99_us']:.0f} us, max {rt['max_us']:.0f} us; "
                      f"overruns {rt['overruns']} of {rt['steps']} steps")  # fmt: skip
+    lines += _safe_state_lines(s)
     lines += _fault_lines(s.get("faults") or {})
     return "\n".join(lines)
+
+
+def _safe_state_lines(s: dict) -> list[str]:
+    """Drives that dropped out and came back, and a controller that went to its safe state:
+    one arming per drive is the start of a run; more is trouble worth a line."""
+    drives = s.get("drives") or {}
+    again = {side: d["counters"].get("arms", 0) - 1 for side, d in drives.items()}
+    disarms = {side: d["counters"].get("disarms", 0) for side, d in drives.items()}
+    controller = s.get("controller") or {}
+    lines = []
+    if any(n > 0 for n in [*again.values(), *disarms.values()]):
+        per = ", ".join(f"{side} {disarms[side]}/{max(again[side], 0)}" for side in drives)
+        lines.append(f"  drives disarmed/re-armed: {per} (times, after the first arming)")
+    if controller.get("safe_episodes"):
+        lines.append(f"  controller went to its safe state {controller['safe_episodes']} times (stale input)")
+    return lines
 
 
 def _fault_lines(faults: dict) -> list[str]:

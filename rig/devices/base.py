@@ -37,7 +37,7 @@ class Drive(Device, Protocol):
     """A wheel drive: senses its wheel, gives the plant a torque, and can be made to fail."""
 
     events: list[tuple[float, str, dict[str, Any]]]  # (time, name, details), for the run's record
-    counters: Counter[str]  # what it handled and refused, for the run's summary; "watchdog": trips
+    counters: Counter[str]  # what it handled and refused, for the run's summary ("watchdog": trips, "arms", "disarms")
     state: int  # Axis_State (DBC value)
     active_errors: int  # Axis_Error bits (DBC values)
     watchdog_timeout: float | None  # [s]; None or 0: no watchdog

@@ -303,6 +303,7 @@ class ODriveAxis(Drive):
         self._iq = 0.0  # PWM off: no current, no torque
         self.active_errors |= error
         self.disarm_reason = self.active_errors
+        self.counters["disarms"] += 1
         self.events.append((t, event, {"active_errors": self.active_errors}))
 
     # -- commands ---------------------------------------------------------------------------
@@ -317,6 +318,7 @@ class ODriveAxis(Drive):
                 self.events.append((t, "arm_refused", {"active_errors": self.active_errors | self.disarm_reason}))
             else:
                 self.state = self._CLOSED_LOOP
+                self.counters["arms"] += 1
                 self.events.append((t, "armed", {}))
         elif requested == self._IDLE and self.armed:
             self.disarm(t, 0, "disarmed")

@@ -146,6 +146,7 @@ class Master:
         self._bus_errors_in_a_row = 0
         self._bus_failing_since: float | None = None
         self.controller_lost = False
+        self._heard_controller = False  # lockstep, controller in another process: its first frame seen
         self.stop_signal: int | None = None  # set by a signal handler: the loop stops at the next step
         self.lateness = Lateness()
         self._output_names = (*self.plant.real_outputs, *self.plant.bool_outputs)
@@ -321,7 +322,18 @@ class Master:
                 self.controller_lost = False
                 self._event(t, "rig", "controller_back")
             return
-        seen = self._receive(t, block=True, deadline=time.perf_counter() + self.s.rig.lockstep_timeout)
+        # Until a node has been heard from, wait for it to start (seconds of imports on a slow
+        # machine), not for one answer: simulated time stands still meanwhile, so it finds the robot
+        # as it was at t = 0, and this wait counts as no timeout.
+        heard = self._heard_controller
+        waited = time.perf_counter()
+        timeout = self.s.rig.lockstep_timeout if heard else self.s.rig.start_timeout
+        seen = self._receive(t, block=True, deadline=waited + timeout)
+        if not heard and (seen or self._pending):
+            self._heard_controller = True
+            self._event(t, "rig", "controller_heard", waited_s=round(time.perf_counter() - waited, 3))
+            if seen != self._torque_ids:
+                return
         if seen == self._torque_ids:
             self._timeouts_in_a_row = 0
             return
@@ -437,7 +449,9 @@ class Master:
             },
         }
         if self.node is not None:
-            summary["controller"] = {"name": self.node.law.name, "counters": dict(self.node.counters)}
+            names = Counter(name for _, name, _ in self.node.events)
+            summary["controller"] = {"name": self.node.law.name, "counters": dict(self.node.counters),
+                                     "safe_episodes": names["stale_input"], "rearms": names["rearm"]}  # fmt: skip
         if not self.lockstep:
             summary["realtime"] = self.lateness.summary(self.dt)
         return summary

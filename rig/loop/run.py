@@ -1,8 +1,8 @@
 """One rig run from a scenario: buses, controller, record and master put together.
 
 This is what `wiprig run` and the pytest plugin call. Whatever happens (a
-fall, a controller that dies, a lost bus, Ctrl-C, SIGTERM), the run record is
-closed and readable, with the status in its summary.
+fall, a controller that dies, a lost bus, a full disk, Ctrl-C, SIGTERM), the run
+record is closed and readable, with the status in its summary.
 """
 
 from __future__ import annotations
@@ -119,6 +119,8 @@ def run_scenario(
             outcome = {"status": "interrupted", "error": f"KeyboardInterrupt: {e}"}
         except PlantError as e:
             outcome = {"status": "error", "error": f"plant: {e}"}
+        except RecordError as e:  # a write failed (a full disk): the record is cut back to whole rows
+            outcome = {"status": "error", "error": f"record: {e}"}
         except BaseException as e:  # still close the record readable, then let it through
             record.close({**rig.summary(), "status": "error", "error": f"{type(e).__name__}: {e}"})
             raise

@@ -92,12 +92,13 @@ def cut_to_last_line(path: Path) -> None:
 
 
 def cut_blf(path: Path) -> None:
-    """Truncate a BLF after its last whole object and write that size into its header.
+    """Truncate a BLF after its last whole object and, where the system lets it, write that size
+    into its header (python-can's BLFReader reads to the end of the file without it).
 
-    The header's object count and start and stop times are left as the writer left them:
-    python-can's BLFReader does not need them, and the rig's timestamps are run times, which a
-    BLF header stores as zero anyway."""
-    with open(path, "r+b") as f:
+    The header's object count and start and stop times are left as the writer left them: the
+    reader does not need them, and the rig's timestamps are run times, which a BLF header
+    stores as zero anyway."""
+    with open(path, "r+b", buffering=0) as f:
         size = f.seek(0, os.SEEK_END)
         f.seek(0)
         header = f.read(FILE_HEADER_SIZE)
@@ -115,7 +116,8 @@ def cut_blf(path: Path) -> None:
         fields = list(FILE_HEADER_STRUCT.unpack_from(header))
         fields[_BLF_FILE_SIZE_FIELD] = end
         f.seek(0)
-        f.write(FILE_HEADER_STRUCT.pack(*fields))
+        with contextlib.suppress(OSError):  # a file-size limit refuses even this rewrite in place
+            f.write(FILE_HEADER_STRUCT.pack(*fields))
 
 
 CUT_BUS_LOG: dict[str, Callable[[Path], None]] = {"blf": cut_blf, "asc": cut_to_last_line}
@@ -130,12 +132,14 @@ def cut_bus_log(path: Path) -> None:
 
 
 def replace_file(path: Path, write: Callable[[Path], None]) -> None:
-    """`write(temporary path)`, then rename it to `path`; a failed write removes the temporary
-    file and leaves `path` as it was."""
+    """`write(temporary path)`, then rename it to `path`. A failed write removes the temporary
+    file, leaves `path` as it was and raises a RecordError naming `path`."""
     partial = path.with_name(f"{path.name}.partial")
     try:
         write(partial)
         os.replace(partial, path)
-    except BaseException:
+    except BaseException as e:
         partial.unlink(missing_ok=True)
+        if isinstance(e, OSError):
+            raise write_error(path, e) from e
         raise

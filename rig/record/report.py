@@ -28,7 +28,19 @@ from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from rig.record.files import replace_file
 from rig.record.metrics import Metrics
+from rig.record.panels import (
+    MIN_SPAN,
+    at_least,
+    draw_events,
+    draw_friction,
+    draw_lateness,
+    fault_windows,
+    fit_path,
+    legend_outside,
+    shade_faults,
+)
 from rig.record.reader import RecordCsv, RunReader
 from rig.scenario import Scenario
 
@@ -208,11 +220,25 @@ CONTROLLER_PANELS: dict[str, tuple[Panel, ...]] = {
         TRAJECTORY,
     ),
 }
-COMMON_PANELS = ("tilt", "heading", "speed", "torque", "friction", "bus")
+COMMON_PANELS = ("tilt", "heading", "speed", "torque", "friction", "bus", "events")
+LATENESS_PANEL = "lateness"  # after the common ones, in a real-time run
+PANEL_WEIGHT = {"events": 1.3, "lateness": 0.9, "trajectory": 1.6}  # heights, in panels (others: 1)
 
 
 def write_report(folder: Path, scenario: Scenario, metrics: Metrics | None) -> Path:
-    """Draw `folder/report.png`; the status (and error) in its title come from `folder/summary.json`."""
+    """Draw `folder/report.png` (whole or not at all: a failed write raises RecordError and leaves
+    no half-written picture)."""
+    fig, names, law = draw_report(folder, scenario, metrics)
+    path = Path(folder) / "report.png"
+    metadata = {PANELS_KEY: " ".join(names), CONTROLLER_KEY: law}
+    replace_file(path, lambda partial: fig.savefig(partial, format="png", dpi=100, metadata=metadata))
+    return path
+
+
+def draw_report(folder: Path, scenario: Scenario, metrics: Metrics | None) -> tuple[Figure, list[str], str]:
+    """(the figure, its panels' names, the law) of the record in `folder`. Each axes carries its
+    panel's name as its label (`Axes.get_label`); the status (and error) in the title come from
+    `folder/summary.json`, the fault windows from its faults, the events strip from events.jsonl."""
     record = RunReader(folder)
     header = record.plant.header  # the columns to ask for
     summary = record.summary
@@ -225,8 +251,10 @@ def write_report(folder: Path, scenario: Scenario, metrics: Metrics | None) -> P
     derived = [x.column for x in lines if x.source == "derived"]
     plant = reduce_plant(record.plant.path, scenario, list(dict.fromkeys(columns)), list(dict.fromkeys(derived)))
 
-    n = len(COMMON_PANELS) + len(panels)
-    fig = Figure(figsize=(10, PANEL_HEIGHT * n), layout="constrained")
+    realtime = scenario.rig.mode == "realtime"
+    names = [*COMMON_PANELS, *([LATENESS_PANEL] if realtime else []), *(p.name for p in panels)]
+    weights = [PANEL_WEIGHT.get(n, 1.0) for n in names]
+    fig = Figure(figsize=(12, PANEL_HEIGHT * sum(weights)), layout="constrained")
     FigureCanvasAgg(fig)
     title = f"{scenario.name}: {summary.get('status', '?')}" + (f" ({law})" if internals is not None else "")
     if summary.get("error"):
@@ -234,34 +262,64 @@ def write_report(folder: Path, scenario: Scenario, metrics: Metrics | None) -> P
     if metrics and metrics.fall_time is not None:
         title += f", fell at {metrics.fall_time:.3f} s"
     fig.suptitle(title, fontsize=14)
-    axes = list(fig.subplots(n, 1))
-    time_axes = [ax for ax, p in zip(axes[len(COMMON_PANELS):], panels) if not p.xy]
-    for ax in axes[1 : len(COMMON_PANELS)] + time_axes:
-        ax.sharex(axes[0])
-    ax_tilt, ax_heading, ax_speed, ax_torque, ax_friction, ax_bus = axes[: len(COMMON_PANELS)]
+    axes = dict(zip(names, fig.subplots(len(names), 1, height_ratios=weights)))
+    for name, ax in axes.items():
+        ax.set_label(name)
+    xy = {p.name for p in panels if p.xy}
+    time_axes = [ax for name, ax in axes.items() if name not in xy and name != LATENESS_PANEL]
+    for ax in time_axes[1:]:
+        ax.sharex(time_axes[0])
+
+    te, _ = plant["alpha"]
+    t_end = float(te[-1]) if len(te) else 0.0
+    _draw_common(axes, plant, scenario, metrics)
+    draw_friction(axes["friction"], *plant["friction_use"])
+    draw_events(axes["events"], record.events, t_end)
+    if realtime:
+        draw_lateness(axes[LATENESS_PANEL], summary.get("realtime"), scenario.rig.overrun)
+    for panel in panels:
+        _draw_panel(axes[panel.name], panel, plant, internals or {})
+    time_axes[-1].set_xlabel("time [s]")
+    for ax in time_axes[:-1]:
+        ax.tick_params(labelbottom=False)  # one time axis, under the last time panel
+
+    for name in MIN_SPAN:
+        at_least(axes[name], MIN_SPAN[name])
+    windows = fault_windows(summary, t_end)
+    for ax in time_axes:
+        shade_faults(ax, windows, labelled=ax is time_axes[0])
+        if metrics and metrics.fall_time is not None:
+            ax.axvline(metrics.fall_time, color="black", linewidth=0.8)
+        ax.grid(True, linewidth=0.3)
+    if t_end > 0:
+        time_axes[0].set_xlim(0.0, t_end)
+    for ax in axes.values():
+        legend_outside(ax)
+    return fig, names, law
+
+
+def _draw_common(axes: Mapping[str, Axes], plant: Reduced, scenario: Scenario, metrics: Metrics | None) -> None:
+    """The panels every run has, apart from friction and events: tilt, heading, speed, torque, bus."""
 
     def plot(ax: Axes, name: str, scale: float = 1.0) -> np.ndarray:
         te, ye = plant[name]
         ax.plot(te, ye * scale, linewidth=0.8, label=name)
         return te
 
-    te = plot(ax_tilt, "alpha", DEG)
-    ax_tilt.set_ylabel("tilt [deg]")
+    te = plot(axes["tilt"], "alpha", DEG)
+    axes["tilt"].set_ylabel("tilt [deg]")
     reference = references(te, scenario)
-    plot(ax_heading, "theta", DEG)
-    ax_heading.plot(te, np.degrees(reference[:, 2]), "--", linewidth=0.8, label="reference")
-    ax_heading.set_ylabel("heading [deg]")
-    plot(ax_speed, "v")
-    ax_speed.plot(te, reference[:, 1], "--", linewidth=0.8, label="reference")
-    ax_speed.set_ylabel("speed [m/s]")
-    plot(ax_torque, "tau_L")
-    plot(ax_torque, "tau_R")
-    ax_torque.set_ylabel("wheel torque [N m]")
-    plot(ax_friction, "friction_use")
-    ax_friction.axhline(1.0, color="red", linestyle=":", linewidth=0.8, label="friction limit")
-    ax_friction.set_ylabel("friction use [1]")
-    ax_friction.set_ylim(bottom=0.0)
+    plot(axes["heading"], "theta", DEG)
+    axes["heading"].plot(te, np.degrees(reference[:, 2]), "--", linewidth=0.8, label="reference")
+    axes["heading"].set_ylabel("heading [deg]")
+    plot(axes["speed"], "v")
+    axes["speed"].plot(te, reference[:, 1], "--", linewidth=0.8, label="reference")
+    axes["speed"].set_ylabel("speed [m/s]")
+    plot(axes["torque"], "tau_L")
+    plot(axes["torque"], "tau_R")
+    axes["torque"].set_ylabel("wheel torque [N m]")
 
+    ax_bus = axes["bus"]
     if metrics is not None and metrics.frames:
         starts, loads = metrics.bus_load_series()
         ax_bus.step(starts, loads * 100, where="post", linewidth=0.8, label=f"per {metrics.window * 1000:g} ms")
@@ -270,27 +328,8 @@ def write_report(folder: Path, scenario: Scenario, metrics: Metrics | None) -> P
     else:
         ax_bus.text(0.5, 0.5, "no bus data", transform=ax_bus.transAxes, ha="center", va="center")
     ax_bus.axhline(LOAD_BUDGET * 100, color="red", linestyle=":", linewidth=0.8, label="budget")
-    ax_bus.set_ylabel("bus load, worst-case stuffing [%]")
+    ax_bus.set_ylabel("bus load [%]\n(worst-case stuffing)")
     ax_bus.set_ylim(bottom=0.0)
-
-    for ax, panel in zip(axes[len(COMMON_PANELS):], panels):
-        _draw_panel(ax, panel, plant, internals or {})
-    if time_axes:
-        time_axes[-1].set_xlabel("time [s]")
-    else:
-        ax_bus.set_xlabel("time [s]")
-
-    for ax, panel in zip(axes, [*(None,) * len(COMMON_PANELS), *panels]):
-        ax.grid(True, linewidth=0.3)
-        if metrics and metrics.fall_time is not None and not (panel and panel.xy):
-            ax.axvline(metrics.fall_time, color="black", linewidth=0.8)
-        if ax.get_legend_handles_labels()[0]:
-            ax.legend(loc="upper right", fontsize=8)
-
-    path = record.folder / "report.png"
-    names = [*COMMON_PANELS, *(p.name for p in panels)]
-    fig.savefig(path, dpi=100, metadata={PANELS_KEY: " ".join(names), CONTROLLER_KEY: law})
-    return path
 
 
 def report_panels(path: Path) -> tuple[str, list[str]]:
@@ -324,7 +363,7 @@ def _draw_panel(ax: Axes, panel: Panel, plant: Reduced, internals: Mapping[str, 
         if len(series) == 2:
             ax.plot(series[0][3], series[1][3], linewidth=0.8, label="axle")
             ax.plot(series[0][3][:1], series[1][3][:1], "o", markersize=4, label="start")
-            ax.set_aspect("equal", adjustable="datalim")
+            fit_path(ax, series[0][3], series[1][3])
             ax.set_xlabel("x [m]")
     else:
         for line, x, y, _ in series:

@@ -17,6 +17,13 @@ crash or Ctrl-C leaves both readable up to the last second. Used as a context
 manager, the record is closed (summary and report written, files closed) on
 any exit, with status "error" or "interrupted" when an exception ends the run.
 
+A write that fails (a full disk) raises a RecordError naming the file and the system's
+reason, which ends the run; the file is cut back to what its reader parses (rig.record.files:
+plant.csv, controller.csv and events.jsonl to their last whole line, the BLF to its last whole
+object), the other files are closed as usual, and summary.json and report.png are written
+under a temporary name and renamed, so they are whole or absent. A summary that cannot be
+written at all is said on stderr (the caller still gets it from `close`).
+
 summary.json layout (the master's `close(summary)` dict is merged over it):
     status        "completed" | "error" | "interrupted"
     error         message of the exception that ended the run, or null
@@ -25,16 +32,18 @@ summary.json layout (the master's `close(summary)` dict is merged over it):
     metrics       Metrics.summary() when a Metrics was given, else null
     realtime      slot for the master: lateness statistics in realtime mode
     faults        slot for the master: watchdog / drive error events seen
-    close_error   present only when closing a file failed (that file may be cut short)
-    report_error  present only when report.png could not be drawn
+    close_error   present only when closing a file failed (it is cut back to whole rows)
+    report_error  present only when report.png could not be drawn or written
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import re
+import sys
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import ExitStack
 from datetime import datetime, timezone
 from pathlib import Path
@@ -46,6 +55,8 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.csv as pacsv
 
+from rig.errors import RecordError
+from rig.record.files import LineFile, cut_bus_log, replace_file, write_error
 from rig.record.metrics import Metrics
 from rig.record.report import write_report
 from rig.scenario import Scenario, scenario_to_toml
@@ -98,23 +109,34 @@ class RunRecord:
         self._started_utc = datetime.now(timezone.utc).isoformat(timespec="seconds")
         self._started = time.monotonic()
         self._summary: dict[str, Any] | None = None
+        self._bus_log_error: RecordError | None = None  # the failed write that ended the bus log
+        self._deferred: RecordError | None = None  # a controller.csv failure, raised at the next plant row
+        self._close_problems: list[str] = []  # each file whose close failed, for close_error
 
         with ExitStack() as files:  # on a failure here, what was opened is closed again
             # The bus log first: its writer is the one that can be missing (mf4 needs asammdf).
             self.bus_log_path = self.folder / f"bus.{log_format}"
-            self._bus_log = files.enter_context(can.Logger(str(self.bus_log_path)))
+            try:
+                self._bus_log = can.Logger(str(self.bus_log_path))
+            except OSError as e:
+                raise write_error(self.bus_log_path, e) from None
+            files.callback(self._closing, self._close_bus_log)
             if scenario.rig.mode == "lockstep" and hasattr(self._bus_log, "log_event"):
                 # BLF and ASC writers time everything from their first object; a marker at t = 0
                 # makes the logged timestamps the simulated time itself.
                 self._bus_log.log_event("wiprig run start", 0.0)
-            (self.folder / "scenario.toml").write_text(scenario_to_toml(scenario))
-            self._csv = files.enter_context(open(self.folder / "plant.csv", "wb"))
-            self._csv.write((",".join(["time", *self.columns]) + "\n").encode())
-            self._csv.flush()
-            files.callback(self._write_rows)  # closing writes what is still buffered, first
-            self._events = files.enter_context(open(self.folder / "events.jsonl", "w"))
+            try:
+                (self.folder / "scenario.toml").write_text(scenario_to_toml(scenario))
+            except OSError as e:
+                raise write_error(self.folder / "scenario.toml", e) from None
+            self._csv = LineFile(self.folder / "plant.csv", ",".join(["time", *self.columns]) + "\n")
+            files.callback(self._closing, self._csv.close)
+            files.callback(self._closing, self._write_rows)  # closing writes what is still buffered, first
+            self._events = LineFile(self.folder / "events.jsonl")
+            files.callback(self._closing, self._events.close)
             self._files = files.pop_all()
-        self._controller_columns: list[str] | None = None
+        self._controller_columns: list[str] = []
+        self._controller_csv: LineFile | None = None
 
     # -- streaming -------------------------------------------------------------------------------
 
@@ -124,6 +146,8 @@ class RunRecord:
         quarter of the cost of Python's per-value repr, which at 1 kHz is a large part of a step."""
         if len(values) != len(self.columns):
             raise ValueError(f"plant_row: {len(values)} values for {len(self.columns)} columns")
+        if self._deferred is not None:  # controller.csv failed (maybe in the controller's thread)
+            raise self._deferred
         self._rows.append([t, *values])
         self.rows += 1
         self.sim_time = t
@@ -137,23 +161,30 @@ class RunRecord:
             self._rows = []
             table = pa.Table.from_arrays([pa.array(block[:, i]) for i in range(block.shape[1])],
                                          names=["time", *self.columns])  # fmt: skip
-            pacsv.write_csv(table, self._csv, write_options=_ROWS_ONLY)
-            self._csv.flush()
+            sink = pa.BufferOutputStream()
+            pacsv.write_csv(table, sink, write_options=_ROWS_ONLY)
+            self._csv.write(memoryview(sink.getvalue()), flush=True)
 
     def controller(self, t: float, name: str, values: Mapping[str, float]) -> None:
         """The in-process controller's internals, streamed to controller.csv (columns from the
-        first sample: a law reports the same quantities every time)."""
-        if self._controller_columns is None:
-            self._controller_columns = list(values)
-            self._controller_csv = self._files.enter_context(open(self.folder / "controller.csv", "w"))
-            self._controller_csv.write(",".join(["time", *self._controller_columns]) + "\n")
-        cells = (repr(float(values[c])) if c in values else "" for c in self._controller_columns)
-        self._controller_csv.write(f"{float(t)!r},{','.join(cells)}\n")
-        if t - self._flushed_at >= FLUSH_PERIOD:
-            self._controller_csv.flush()
+        first sample: a law reports the same quantities every time). A failed write does not raise
+        here, where it would end a real-time run's controller thread and leave the run going:
+        the next plant row raises it."""
+        try:
+            if self._controller_csv is None:
+                self._controller_columns = list(values)
+                header = ",".join(["time", *self._controller_columns]) + "\n"
+                self._controller_csv = LineFile(self.folder / "controller.csv", header)
+                self._files.callback(self._closing, self._controller_csv.close)
+            cells = (repr(float(values[c])) if c in values else "" for c in self._controller_columns)
+            row = f"{float(t)!r},{','.join(cells)}\n".encode()
+            self._controller_csv.write(row, flush=t - self._flushed_at >= FLUSH_PERIOD)
+        except RecordError as e:
+            self._deferred = e
 
     def frame(self, msg: can.Message) -> None:
-        self._bus_log.on_message_received(msg)
+        with self._writing_bus_log():
+            self._bus_log.on_message_received(msg)
         self.frames += 1
 
     def marker(self, t: float, text: str) -> None:
@@ -161,13 +192,51 @@ class RunRecord:
         so that a trace viewer shows the faults among the frames. ASCII only (python-can's BLF
         writer encodes it so)."""
         if hasattr(self._bus_log, "log_event"):
-            self._bus_log.log_event(text.encode("ascii", "replace").decode(), t)
+            with self._writing_bus_log():
+                self._bus_log.log_event(text.encode("ascii", "replace").decode(), t)
 
     def event(self, t: float, source: str, name: str, **details: Any) -> None:
         line = {"time": t, "source": source, "name": name, "details": details}
-        self._events.write(json.dumps(line, default=_jsonable) + "\n")
-        self._events.flush()
+        self._events.write((json.dumps(line, default=_jsonable) + "\n").encode(), flush=True)
         self.events += 1
+
+    @contextlib.contextmanager
+    def _writing_bus_log(self) -> Iterator[None]:
+        """A bus log write: one that fails ends the log, cut back to its last whole object."""
+        if self._bus_log_error is not None:
+            raise self._bus_log_error
+        try:
+            yield
+        except OSError as e:
+            self._bus_log_error = write_error(self.bus_log_path, e)
+            self._abandon_bus_log()
+            raise self._bus_log_error from e
+
+    def _closing(self, close: Callable[[], None]) -> None:
+        """One file's close, as the ExitStack calls it: a failure is kept for close_error instead
+        of raised, so that every other file still closes and the summary names each that failed."""
+        try:
+            close()
+        except Exception as e:
+            self._close_problems.append(_message(e))
+
+    def _close_bus_log(self) -> None:
+        if self._bus_log_error is not None:
+            return  # closed and cut when its write failed
+        try:
+            self._bus_log.stop()  # BLF: the last container, then the header
+        except OSError as e:
+            self._bus_log_error = write_error(self.bus_log_path, e)
+            self._abandon_bus_log()
+            raise self._bus_log_error from e
+
+    def _abandon_bus_log(self) -> None:
+        """Close the bus log's file without the writer's last writes, and cut it to whole objects."""
+        file = getattr(self._bus_log, "file", None)
+        if file is not None:
+            with contextlib.suppress(OSError):
+                file.close()
+        cut_bus_log(self.bus_log_path)
 
     # -- ending ----------------------------------------------------------------------------------
 
@@ -175,12 +244,7 @@ class RunRecord:
         """Close the files, write summary.json and report.png; later calls return the first summary."""
         if self._summary is not None:
             return self._summary
-        try:
-            self._files.close()
-        except Exception as e:  # still write the summary, saying which file may be damaged
-            problem = f"{type(e).__name__}: {e}"
-        else:
-            problem = None
+        self._files.close()
         self._summary = {
             "status": "completed",
             "error": None,
@@ -197,15 +261,15 @@ class RunRecord:
             "faults": None,
             **(summary or {}),
         }
-        if problem:
-            self._summary["close_error"] = problem
+        if self._close_problems:
+            self._summary["close_error"] = "; ".join(self._close_problems)
         self._write_summary()
         if not self.report:
             return self._summary
         try:
             write_report(self.folder, self.scenario, self.metrics)
         except Exception as e:  # the record must survive a broken plot: say why it is missing
-            self._summary["report_error"] = f"{type(e).__name__}: {e}"
+            self._summary["report_error"] = _message(e)
             self._write_summary()
         return self._summary
 
@@ -220,8 +284,20 @@ class RunRecord:
             self.close({"status": status, "error": f"{type(exc).__name__}: {exc}"})
 
     def _write_summary(self) -> None:
-        text = json.dumps(self._summary, indent=2, default=_jsonable)
-        (self.folder / "summary.json").write_text(text + "\n")
+        """summary.json, whole or not at all; when not at all (a full disk), stderr says so, since
+        the summary is the one file that says what happened to the run."""
+        text = json.dumps(self._summary, indent=2, default=_jsonable) + "\n"
+        path = self.folder / "summary.json"
+        try:
+            replace_file(path, lambda partial: partial.write_text(text))
+        except RecordError as e:
+            print(f"wiprig: {e}; the run ended {self._summary['status']}"
+                  + (f": {self._summary['error']}" if self._summary.get("error") else ""), file=sys.stderr)  # fmt: skip
+
+
+def _message(e: Exception) -> str:
+    """An exception as one line: a RecordError's message already names the file and the reason."""
+    return str(e) if isinstance(e, RecordError) else f"{type(e).__name__}: {e}"
 
 
 def _jsonable(obj: Any) -> Any:

@@ -258,6 +258,7 @@ class RigTable(_Table):
     seed: NonNegativeInt = 0  # of every random draw (sensor noise)
     command_latency: NonNegativeFloat = 0.0  # lockstep: delay from a command frame to the plant input [s]
     lockstep_timeout: PositiveFloat = 1.0  # lockstep: wall-clock wait for the controller [s]
+    start_timeout: PositiveFloat = 30.0  # lockstep, controller in another process: wall-clock wait for its first frame [s]
     overrun: Literal["catch-up", "skip", "re-anchor"] = "catch-up"  # realtime: what a late step does
     telemetry: bool = True  # publish over Zenoh (where: the run's TelemetryConfig, loopback by default)
 

@@ -32,6 +32,8 @@ from collections import Counter
 from pathlib import Path
 from typing import Any, Self
 
+from rig.errors import TelemetryError
+
 DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
 PERIODIC = ("plant", "inputs", "bus", "timing")  # what --once waits for (events and controllers if they come)
 ONCE_SETTLE = 3.0  # --once: stop this long after the last new key once something came [s]
@@ -115,29 +117,26 @@ def query_scenario(session: Any, rig: str | None, timeout: float, fmt: str | Non
 
 
 def run(args: argparse.Namespace) -> int:
+    """`wiprig telemetry`; a bad option or endpoint is a TelemetryError (one line, exit 2, from the CLI)."""
+    from rig.telemetry.config import key_chunk, zenoh_message  # imports Zenoh: not before it is needed
+
     if args.record is not None and args.record.suffix.lower() not in (".csv", ".parquet"):
-        print(f"--record: {args.record} must end in .csv or .parquet", file=sys.stderr)
-        return 2
+        raise TelemetryError(f"--record: {args.record} must end in .csv or .parquet")
     if args.convert_spool is not None:
         if args.record is None:
-            print("--convert-spool needs --record FILE", file=sys.stderr)
-            return 2
+            raise TelemetryError("--convert-spool needs --record FILE")
         Recorder.convert(args.convert_spool, args.record)
         print(args.record)
         return 0
     if args.rig is not None:
-        from rig.errors import TelemetryError
-        from rig.telemetry.config import key_chunk
-
-        try:
-            key_chunk(args.rig, "rig id")
-        except TelemetryError as e:
-            print(e, file=sys.stderr)
-            return 2
-
+        key_chunk(args.rig, "rig id")
     import zenoh
 
-    with zenoh.open(session_config(args)) as session:
+    try:
+        session = zenoh.open(session_config(args))
+    except (zenoh.ZError, ValueError) as e:
+        raise TelemetryError(f"cannot open Zenoh: {zenoh_message(e)}") from None
+    with session:
         if args.query_scenario:
             text = query_scenario(session, args.rig, args.timeout)
             if text is None:

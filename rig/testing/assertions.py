@@ -32,9 +32,12 @@ class RequirementError(AssertionError):
 class Run:
     """Signals by FMU name, frames by DBC message name, events and the summary of one record."""
 
-    def __init__(self, folder: Path) -> None:
+    def __init__(self, folder: Path, shown_as: Path | None = None) -> None:
+        """`shown_as`: the folder a failure message names, where it differs from where the record
+        is read (the pytest plugin keeps a failed test's record under --rig-records)."""
         self.record = RunReader(folder)
         self.folder = self.record.folder
+        self.shown_as = Path(shown_as) if shown_as is not None else self.folder
         self.summary: dict[str, Any] = self.record.summary
 
     @functools.cached_property
@@ -60,14 +63,14 @@ class Run:
         """`name` is a DBC message name; a drive command name alone (Get_Encoder_Estimates) means both axes."""
         names = [n for n in self.frames if n == name or n.split("_", 1)[-1] == name]
         if not names:
-            raise RequirementError(f"frame {name} never appeared on the bus (record: {self.folder})")
+            raise self.fail(f"frame {name} never appeared on the bus")
         return FrameRequirement(self, name, {n: self.frames[n] for n in names})
 
     def drive(self, side: str) -> DriveRequirement:
         return DriveRequirement(self, side, self.frames.get(f"Axis{AXIS[side]}_Heartbeat", []))
 
     def fail(self, what: str) -> RequirementError:
-        return RequirementError(f"{what} (record: {self.folder})")
+        return RequirementError(f"{what} (record: {self.shown_as})")
 
 
 @dataclass(frozen=True)

@@ -58,6 +58,7 @@ def rig_run(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Callable
     opt = request.config.getoption
     marker = request.node.get_closest_marker("rig_scenario")
     runs: list[Path] = []
+    keep = Path(opt("--rig-records")).resolve() / re.sub(r"[^\w.-]+", "_", request.node.nodeid)
 
     def run(scenario: str | Path | None = None, *overrides: str, faults: Sequence[str] = ()) -> Run:
         name = scenario or (marker.args[0] if marker else "default")
@@ -90,12 +91,11 @@ def rig_run(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Callable
                 proc.wait(timeout=10)
         runs.append(result.folder)
         _attach(request, len(runs) - 1, result.folder, result.summary)
-        return Run(result.folder)
+        return Run(result.folder, shown_as=keep / f"run{len(runs) - 1}")  # where a failure keeps it
 
     yield run
     report = getattr(request.node, "rig_report_call", None)
     if report is not None and report.failed:
-        keep = Path(opt("--rig-records")) / re.sub(r"[^\w.-]+", "_", request.node.nodeid)
         for i, folder in enumerate(runs):
             shutil.copytree(folder, keep / f"run{i}", dirs_exist_ok=True)
         request.node.user_properties.append(("rig_records_kept", str(keep)))
@@ -125,9 +125,11 @@ def start_controller(command: list[str]) -> subprocess.Popen:
 
 
 def _attach(request: pytest.FixtureRequest, i: int, folder: Path, summary: dict) -> None:
+    """The run's record and headline figures as JUnit properties; a figure the summary does not
+    have (null: the tilt of a run no longer than the settling time) is attached as None."""
     m = summary.get("metrics") or {}
     props = {"record": str(folder), "status": summary["status"], "fell": m.get("fell"),
-             "tilt_max": m.get("tilt", {}).get("max"), "bus_load_worst": m.get("bus", {}).get("load_worst"),
+             "tilt_max": (m.get("tilt") or {}).get("max"), "bus_load_worst": (m.get("bus") or {}).get("load_worst"),
              "real_time_factor": summary.get("real_time_factor")}  # fmt: skip
     for key, value in props.items():
         request.node.user_properties.append((f"rig_run{i}_{key}", value))

@@ -5,7 +5,9 @@ DIR/runs/<scenario>--<controller>/, then scored from its record alone (plant.csv
 and scenario.toml for the references), so the figures mean the same for every law
 (a law's own internals differ). A run that falls, stops with an error or cannot
 even start is a row of the table, not a crash: comparing controllers is mostly
-about the ones that fail.
+about the ones that fail. So is a run whose drives never armed (their heartbeats in the bus
+log never said CLOSED_LOOP_CONTROL): such a robot may stay up, untouched, but no controller
+balanced it, and its row says "never armed", not "stayed up".
 
 A scenario's `[controller] params` belong to the scenario's own controller; another
 law runs with TUNINGS (its rig tuning, where its defaults cannot run at 200 Hz) and
@@ -42,7 +44,8 @@ PLANT_COLUMNS = ("time", "alpha", "theta", "v", "phi_L", "phi_R", "tau_L", "tau_
 @dataclass
 class Score:
     """One run's row. Tilt figures span the whole run (a paper's initial lean counts); tracking
-    errors are RMS after SETTLING_TIME, as in summary.json."""
+    errors are RMS after SETTLING_TIME, as in summary.json, and None (not measured) for a run
+    that ends by then. `never_armed`: the drives ("left", "right") that never armed."""
 
     scenario: str
     controller: str
@@ -50,7 +53,8 @@ class Score:
     folder: Path | None = None
     error: str | None = None
     fall_time: float | None = None
-    figures: dict[str, float] = field(default_factory=dict)
+    figures: dict[str, float | None] = field(default_factory=dict)
+    never_armed: list[str] = field(default_factory=list)
 
     @property
     def fell(self) -> bool:
@@ -81,7 +85,7 @@ def settling_time(t: np.ndarray, y: np.ndarray, band: float) -> float:
     return math.inf if last == len(t) - 1 else float(t[last + 1])
 
 
-def score_record(folder: Path) -> dict[str, float]:
+def score_record(folder: Path) -> dict[str, float | None]:
     """The table's figures from a record's plant.csv; its resolved scenario gives the references and r."""
     record = RunReader(folder)
     p = record.plant.read(PLANT_COLUMNS)
@@ -93,9 +97,10 @@ def score_record(folder: Path) -> dict[str, float]:
     ref = references(t, scenario)
     late = t >= SETTLING_TIME
 
-    def rms(x: np.ndarray, mask: np.ndarray | None = None) -> float:
+    def rms(x: np.ndarray, mask: np.ndarray | None = None) -> float | None:
+        """RMS over the samples in `mask` (all when None); None when there are none."""
         w = dt if mask is None else dt * mask
-        return math.sqrt(float(np.sum(w * x**2) / np.sum(w))) if np.sum(w) > 0 else math.nan
+        return math.sqrt(float(np.sum(w * x**2) / np.sum(w))) if np.sum(w) > 0 else None
 
     heading = np.remainder(p["theta"] - ref[:, 2] + math.pi, 2 * math.pi) - math.pi
     slipping = p["slipping"] > 0.5
@@ -141,6 +146,7 @@ def run_and_score(base: Scenario, name: str, folder: Path, duration: float | Non
         score.status, score.error = result.summary["status"], result.summary.get("error")
         score.fall_time = metrics.get("fall_time")
         score.figures = score_record(folder)
+        score.never_armed = RunReader(folder).drives_never_armed()
     except Exception as e:  # noqa: BLE001 - a law that cannot start (bad params, no design) is a result
         score.error = f"{type(e).__name__}: {e}"
         folder.mkdir(parents=True, exist_ok=True)
@@ -174,16 +180,21 @@ def compare(
 
 
 def outcome(score: Score, up: str = "stayed up") -> str:
-    """`up`, fell at T s, or the status and error of a run that did not complete."""
+    """`up`, fell at T s, or the status and error of a run that did not complete; "never armed
+    the drives" in place of `up` (and after a fall) when the drives never armed."""
+    unarmed = ""
+    if score.never_armed:
+        unarmed = "never armed the " + ("drives" if len(score.never_armed) > 1 else f"{score.never_armed[0]} drive")
     if score.fell:
-        return f"fell at {score.fall_time:.2f} s"
+        return f"fell at {score.fall_time:.2f} s" + (f" ({unarmed})" if unarmed else "")
     if score.status != "completed":
         return f"{score.status}: {score.error}"
-    return up
+    return unarmed or up
 
 
 def _cell(value: float | None, fmt: str) -> str:
-    if value is None or (isinstance(value, float) and math.isnan(value)):
+    """A figure as the table shows it: "-" when it was not measured."""
+    if value is None:
         return "-"
     return "never" if math.isinf(value) else format(value, fmt)
 
@@ -193,8 +204,9 @@ def markdown_table(scores: Sequence[Score]) -> str:
     header = ["scenario", "controller", "outcome", *(h for _, h, _ in FIGURES)]
     lines = [
         (
-            f"Tilt over the whole run; tracking errors RMS after {SETTLING_TIME:g} s; position error s - s_ref "
-            "(s from the wheel angles, as the controllers estimate it); effort = integral of tau_L^2 + tau_R^2."
+            f"Tilt over the whole run; tracking errors RMS after {SETTLING_TIME:g} s (-: the run ended by then); "
+            "position error s - s_ref (s from the wheel angles, as the controllers estimate it); "
+            "effort = integral of tau_L^2 + tau_R^2."
         ),
         "",
         "| " + " | ".join(header) + " |",
@@ -208,40 +220,55 @@ def markdown_table(scores: Sequence[Score]) -> str:
 
 
 PLOTTED = ("tilt_max", "tilt_settling", "heading_rms", "position_rms", "effort", "torque_peak", "friction_peak", "velocity_rms")
+NEGLIGIBLE = 1e-12  # a figure at or under this (SI units) is a zero with round-off: below any figure's resolution
+_MARK = 0.03  # height of a panel's marks (0, n/a, x), in axes coordinates: on its bottom edge
+LOG_FOOT = 4.0  # a log panel's axis starts this factor under its smallest bar
 
 
 def plot_scores(scores: Sequence[Score], path: Path) -> Path:
     """Small multiples, one per figure: bars grouped by scenario, one colour per controller, log
-    scale (the laws differ by orders of magnitude); a fall or an error is an x instead of a bar."""
+    scale (the laws differ by orders of magnitude). What a log axis cannot draw is marked on the
+    panel's bottom edge instead of faked as a tiny bar: "0" for a zero, "n/a" for a figure not
+    measured (a tracking error of a run that ended before it was counted), x for a fall, a
+    failed run or a tilt that never settled."""
     scenarios = list(dict.fromkeys(s.scenario for s in scores))
     controllers = list(dict.fromkeys(s.controller for s in scores))
     by_pair = {(s.scenario, s.controller): s for s in scores}
     fig = Figure(figsize=(12, 2.6 * math.ceil(len(PLOTTED) / 2)), layout="constrained")
     FigureCanvasAgg(fig)
-    fig.suptitle("controllers compared on the rig (x: fell, failed or never settled; log scale)")
+    fig.suptitle("controllers compared on the rig (log scale; on a panel's bottom edge, 0: zero, "
+                 "n/a: not measured, x: fell, failed or never settled)")  # fmt: skip
     axes = fig.subplots(math.ceil(len(PLOTTED) / 2), 2).ravel()
     width = 0.8 / max(len(controllers), 1)
     headers = {key: h for key, h, _ in FIGURES}
     for ax, key in zip(axes, PLOTTED):
+        edge = ax.get_xaxis_transform()  # x in data, y in axes coordinates: the bottom edge is y = 0
         for j, name in enumerate(controllers):
-            xs, heights, failed = [], [], []
+            bars: list[tuple[float, float]] = []
             for i, scenario in enumerate(scenarios):
                 s = by_pair.get((scenario, name))
                 x = i + (j - (len(controllers) - 1) / 2) * width
-                value = s.figures.get(key, math.nan) if s else math.nan
-                if s is None or s.fell or s.status != "completed" or not math.isfinite(value):
-                    failed.append(x)
+                value = s.figures.get(key) if s else None
+                if s is None or s.fell or s.status != "completed" or (value is not None and math.isinf(value)):
+                    ax.plot([x], [_MARK], "x", color=f"C{j}", markersize=8, markeredgewidth=2, transform=edge)
+                elif value is None or value <= NEGLIGIBLE:
+                    ax.text(x, _MARK, "n/a" if value is None else "0", color=f"C{j}", transform=edge,
+                            ha="center", va="center", fontsize=8, fontweight="bold")  # fmt: skip
                 else:
-                    xs.append(x)
-                    heights.append(max(value, 1e-6))
-            ax.bar(xs, heights, width, label=name, color=f"C{j}")
-            ax.plot(failed, [1e-6] * len(failed), "x", color=f"C{j}", markersize=8, markeredgewidth=2)
-        ax.set_yscale("log")
+                    bars.append((x, value))
+            ax.bar([x for x, _ in bars], [v for _, v in bars], width, label=name, color=f"C{j}")
+        heights = [bar.get_height() for bar in ax.patches]
+        if heights:  # the axis starts under the smallest bar, so that it shows and the marks stay clear
+            ax.set_yscale("log")
+            ax.set_ylim(bottom=min(heights) / LOG_FOOT)
+        else:  # nothing a log axis could draw: a plain axis under the marks
+            ax.set_yticks([])
+        ax.set_xlim(-0.5, len(scenarios) - 0.5)  # the outer groups' marks, which no bar widens the axis for
         ax.set_xticks(range(len(scenarios)), scenarios, fontsize=8)
         ax.set_title(headers[key], fontsize=9)
         ax.grid(True, axis="y", linewidth=0.3)
     for ax in axes[len(PLOTTED) :]:
         ax.set_visible(False)
-    axes[0].legend(fontsize=8)
+    fig.legend(*axes[0].get_legend_handles_labels(), loc="outside lower center", ncols=len(controllers), fontsize=8)
     fig.savefig(path, dpi=100)
     return path

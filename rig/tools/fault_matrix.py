@@ -65,14 +65,16 @@ class Degradation:
         return f"{self.figure} {_number(self.value, _FORMATS[self.figure])} ({change})"
 
 
-def worst_degradation(figures: Mapping[str, float], baseline: Mapping[str, float]) -> Degradation | None:
+def worst_degradation(figures: Mapping[str, float | None], baseline: Mapping[str, float | None]) -> Degradation | None:
     """The figure with the largest ratio to its baseline value (every figure is worse when larger);
     None when no figure grew. A figure that was 0 and is not, or that became infinite (a tilt that
-    never settles again), has an infinite ratio; among those the first in FIGURES' order wins."""
+    never settles again), has an infinite ratio; among those the first in FIGURES' order wins. A
+    figure not measured in either run (None: a tracking error of a run that ended before it was
+    counted) is not compared."""
     worst: Degradation | None = None
     for key, _, _ in FIGURES:
-        value, base = figures.get(key, math.nan), baseline.get(key, math.nan)
-        if math.isnan(value) or math.isnan(base) or value <= base * (1 + UNCHANGED) + 1e-12:
+        value, base = figures.get(key), baseline.get(key)
+        if value is None or base is None or value <= base * (1 + UNCHANGED) + 1e-12:
             continue
         ratio = math.inf if base <= 0 or math.isinf(value) else value / base
         if worst is None or ratio > worst.ratio:
