@@ -1,18 +1,27 @@
 """The run record (folder, CSV, bus log, events, summary), the metrics behind the
-summary (bus load against hand-computed frame lengths), and the report PNG."""
+summary (bus load against hand-computed frame lengths), the report PNG, and a record that
+a full disk ends: every file it leaves is readable."""
 
 from __future__ import annotations
 
 import csv
+import errno
 import json
 import math
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import can
+import cantools
 import numpy as np
 import pytest
 
+from can_dbc import DBC_DIR
 from can_dbc.timing import frame_bits
+from rig.cli.run import summary_text
+from rig.loop.run import SETTLING_TIME, run_scenario
 from rig.record.metrics import Metrics
 from rig.record.reader import read_csv as read_plant_csv
 from rig.record.report import (
@@ -27,7 +36,8 @@ from rig.scenario import Scenario, load_scenario, model_info
 COLUMNS = [v.name for v in model_info().variables if v.kind == "input"] + [
     v.name for v in model_info().variables if v.kind == "output"
 ]
-READERS = {"blf": can.BLFReader, "asc": can.ASCReader}
+READERS = {"blf": can.BLFReader, "asc": can.ASCReader, "mf4": can.MF4Reader}
+pytest_plugins = ["pytester"]
 
 
 @pytest.fixture
@@ -67,7 +77,7 @@ def write_run(record: RunRecord, rows: int = 11, step: float = 0.1) -> None:
 # -- the record ------------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("log_format", ["blf", "asc"])
+@pytest.mark.parametrize("log_format", ["blf", "asc", "mf4"])
 def test_record_is_readable(tmp_path: Path, scenario: Scenario, log_format: str) -> None:
     folder = tmp_path / "run"
     with RunRecord(folder, scenario, COLUMNS, log_format) as record:
@@ -91,7 +101,9 @@ def test_record_is_readable(tmp_path: Path, scenario: Scenario, log_format: str)
     logged = list(READERS[log_format](str(folder / f"bus.{log_format}")))
     assert len(logged) == len(frames())
     for got, sent in zip(logged, frames()):
-        assert got.timestamp == pytest.approx(sent.timestamp, abs=1e-6 if log_format == "asc" else 1e-8)
+        # ASC writes microseconds; python-can's MF4 writer stores times less the wall clock at its
+        # start (~1.8e9 s), which leaves a few 1e-7 s of round-off on the rig's run times
+        assert got.timestamp == pytest.approx(sent.timestamp, abs=1e-8 if log_format == "blf" else 1e-6)
         assert (got.arbitration_id, got.is_extended_id, got.is_remote_frame, got.dlc) == (
             sent.arbitration_id,
             sent.is_extended_id,
@@ -316,3 +328,210 @@ def test_report_survives_a_cut_last_line_and_no_rows(tmp_path: Path, scenario: S
     assert write_report(folder, scenario, None).stat().st_size > 0
     (folder / "plant.csv").write_text(header + "\n")
     assert write_report(folder, scenario, Metrics(1_000_000)).read_bytes()[:4] == b"\x89PNG"
+
+
+# -- MF4 ---------------------------------------------------------------------------------------------
+
+
+def test_an_mf4_bus_log_decodes_with_cantools_and_agrees_with_the_plant(tmp_path: Path, plant_fmu2: Path) -> None:
+    """A real run driving off at 0.2 s, its bus logged as MF4: python-can reads every frame back,
+    cantools decodes them with the project's DBC files, and each drive's encoder estimate is its
+    wheel angle in plant.csv, in turns, quantised to 1/8192 turn (as the BLF test in test_rig)."""
+    scenario = load_scenario("default", ["rig.duration=1.5", "rig.telemetry=false", "bus.log_format='mf4'",
+                                         "reference.steps=[{ t = 0.2, v = 0.5 }]"])  # fmt: skip
+    result = run_scenario(scenario, out=tmp_path / "mf4", report=False)
+    assert result.completed and (tmp_path / "mf4" / "bus.mf4").is_file()
+    db = cantools.database.Database()
+    for dbc in sorted(DBC_DIR.glob("*.dbc")):
+        db.add_dbc_file(dbc)
+    logged = list(can.MF4Reader(str(tmp_path / "mf4" / "bus.mf4")))
+    assert len(logged) == result.summary["frames"], "every frame, to the end of the log"
+    estimates: dict[str, list[tuple[float, float]]] = {"L": [], "R": []}
+    for msg in logged:
+        if msg.is_error_frame or msg.is_remote_frame:
+            continue
+        m = db.get_message_by_frame_id(msg.arbitration_id)
+        if m.name.endswith("_Get_Encoder_Estimates"):
+            side = {"ODrive_L": "L", "ODrive_R": "R"}[m.senders[0]]
+            estimates[side].append((msg.timestamp, m.decode(msg.data)["Pos_Estimate"]))
+    plant = read_plant_csv(tmp_path / "mf4" / "plant.csv", ["time", "phi_L", "phi_R", "phi_dot_L", "phi_dot_R"])
+    period = db.get_message_by_name("Axis8_Get_Encoder_Estimates").cycle_time / 1000
+    for side in ("L", "R"):
+        assert len(estimates[side]) == pytest.approx(1.5 / period, abs=2)
+        assert np.max(np.abs(plant[f"phi_{side}"])) > 0.2, "the wheels turned (some 270 encoder counts)"
+        for t, turns in estimates[side]:
+            phi = float(np.interp(t, plant["time"], plant[f"phi_{side}"]))
+            slack = abs(float(np.interp(t, plant["time"], plant[f"phi_dot_{side}"]))) * 1e-3 / (2 * math.pi)
+            assert turns == pytest.approx(phi / (2 * math.pi), abs=1 / 8192 + slack + 1e-9), (side, t)
+
+
+# -- tracking figures of a run that ends before they are counted ---------------------------------------
+
+
+def test_tracking_figures_are_null_for_a_run_no_longer_than_the_settling_time() -> None:
+    """Tilt, heading and velocity error are counted after the settling time: a run that ends by
+    then has none (None, null in summary.json), not a 0 that reads like a perfect run."""
+
+    def summary(t_end: float) -> dict:
+        metrics = Metrics(bitrate=1_000_000, settling_time=1.0)
+        for k in range(round(t_end / 1e-3) + 1):
+            values = plant_values(k * 1e-3)
+            metrics.plant_step(k * 1e-3, values, v_ref=0.4, theta_ref=0.0)
+        return metrics.summary()
+
+    short, longer = summary(1.0), summary(1.01)
+    assert (short["tilt"], short["heading_error"], short["velocity_error"]) == (None, None, None)
+    assert short["torque_peak"] == {"tau_L": 1.0, "tau_R": 2.0}, "the whole-run figures are still there"
+    assert longer["velocity_error"] == pytest.approx({"max": 0.1, "rms": 0.1}), "v = 0.5 against 0.4"
+
+
+def test_a_two_second_run_has_null_tracking_figures_that_readers_cope_with(tmp_path: Path, plant_fmu2: Path) -> None:
+    result = run_scenario(load_scenario("default", [f"rig.duration={SETTLING_TIME}", "rig.telemetry=false"]),
+                          out=tmp_path / "short")  # fmt: skip
+    on_disk = json.loads((tmp_path / "short" / "summary.json").read_text())
+    assert on_disk["status"] == "completed"
+    assert [on_disk["metrics"][k] for k in ("tilt", "heading_error", "velocity_error")] == [None, None, None]
+    assert "report_error" not in on_disk and (tmp_path / "short" / "report.png").stat().st_size > 10_000
+    assert "tilt and tracking errors n/a" in summary_text(result.summary)
+
+
+def test_a_short_runs_junit_properties_carry_the_null_tilt(pytester: pytest.Pytester, plant_fmu2: Path) -> None:
+    pytester.makepyfile(test_short="""
+        import pytest
+
+        @pytest.mark.rig_scenario("default", "rig.duration=1.5", "rig.telemetry=false")
+        def test_short(rig_run):
+            rig_run().signal("alpha").stays_within(0.01)
+    """)
+    result = pytester.runpytest_subprocess("--junitxml=report.xml")
+    result.assert_outcomes(passed=1)
+    xml = (pytester.path / "report.xml").read_text()
+    assert '<property name="rig_run0_tilt_max" value="None"' in xml
+    assert '<property name="rig_run0_status" value="completed"' in xml
+
+
+# -- a full disk --------------------------------------------------------------------------------------
+# RLIMIT_FSIZE, with SIGXFSZ ignored, makes every write past a file size fail with EFBIG the way a
+# full disk fails it with ENOSPC, without root; it is set in a child process, after the imports.
+
+LIMITED = """
+import resource, signal, sys
+signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+from rig.cli import main
+resource.setrlimit(resource.RLIMIT_FSIZE, (int(sys.argv[1]), resource.RLIM_INFINITY))
+sys.exit(main(sys.argv[2:]))
+"""
+
+RECORD_THEN_FULL = """
+import json, resource, signal, sys
+from pathlib import Path
+import can
+signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+from rig.errors import RecordError
+from rig.record.writer import RunRecord
+from rig.scenario import load_scenario
+folder, limit, mode = Path(sys.argv[1]), int(sys.argv[2]), sys.argv[3]
+record = RunRecord(folder, load_scenario("default"), ["alpha", "theta", "v"], report=False)
+if mode == "at close":  # 2.5 s of a run written, then the disk fills: nothing can grow any more
+    for k in range(2500):
+        t = k * 1e-3
+        record.plant_row(t, [0.1 * t, 0.2, 1 / 3])
+        for node in (8, 9, 10):  # three frames a step: a container (128 kB of objects) in about 0.9 s
+            record.frame(can.Message(timestamp=t, arbitration_id=node << 5 | 9, data=bytes(8), is_extended_id=False))
+        if k % 5 == 0:
+            record.controller(t, "lqr", {"u": t, "x": 2 * t})
+        if k % 500 == 0:
+            record.event(t, "rig", "tick", k=k)
+    resource.setrlimit(resource.RLIMIT_FSIZE, (limit, resource.RLIM_INFINITY))
+    print(json.dumps(record.close({"status": "interrupted"})))
+else:  # frames only, until the bus log reaches the limit
+    resource.setrlimit(resource.RLIMIT_FSIZE, (limit, resource.RLIM_INFINITY))
+    sent = 0
+    try:
+        while True:
+            record.frame(can.Message(timestamp=sent * 1e-4, arbitration_id=0x100 + sent % 256,
+                                     data=sent.to_bytes(8, "little"), is_extended_id=False))
+            sent += 1
+    except RecordError as e:
+        print(json.dumps({"sent": sent, **record.close({"status": "error", "error": str(e)})}))
+"""
+
+
+def limited(code: str, *args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True, timeout=600, check=False)
+
+
+def assert_whole_lines(path: Path) -> list[list[str]]:
+    """Every line of a record CSV complete: ends with a newline and has the header's fields."""
+    text = path.read_text()
+    assert text.endswith("\n"), f"{path.name} ends mid-row"
+    rows = [line.split(",") for line in text.splitlines()]
+    assert all(len(row) == len(rows[0]) for row in rows), path.name
+    [float(cell) for row in rows[1:] for cell in row]  # every cell a number
+    return rows
+
+
+TOO_LARGE = os.strerror(errno.EFBIG)  # "File too large": EFBIG's text, as ENOSPC's is "No space left on device"
+
+
+def test_a_disk_that_fills_mid_run_ends_it_with_an_error_and_readable_files(tmp_path: Path, plant_fmu2: Path) -> None:
+    """plant.csv (about 140 bytes a row) reaches 250 kB first, at its second write of 1000 rows:
+    the run ends there with status error, the CLI exits 4 naming the file and the reason, and
+    every file is readable to its end."""
+    folder = tmp_path / "full"
+    done = limited(LIMITED, "250000", "run", "default", "--duration", "5", "--out", str(folder), "--no-telemetry",
+                   "--quiet")  # fmt: skip
+    assert done.returncode == 4, done.stderr
+    error = f"record: {folder / 'plant.csv'} could not be written: {TOO_LARGE}"
+    assert f"the run could not be completed: {error}" in done.stderr
+    summary = json.loads((folder / "summary.json").read_text())
+    assert (summary["status"], summary["error"]) == ("error", error)
+    assert 1.0 < summary["sim_time"] < 5.0, "it ended when the write failed"
+    rows = assert_whole_lines(folder / "plant.csv")
+    times = np.array([float(row[0]) for row in rows[1:]])
+    assert len(times) >= 1000 and np.all(np.diff(times) > 0) and times[-1] <= summary["sim_time"]
+    assert_whole_lines(folder / "controller.csv")
+    logged = list(can.BLFReader(str(folder / "bus.blf")))
+    assert len(logged) == summary["frames"], "the bus log closed: every frame reads back, to its end"
+    events = [json.loads(line) for line in (folder / "events.jsonl").read_text().splitlines()]
+    assert events[-1]["name"] == "run_end" and events[-1]["time"] == pytest.approx(summary["sim_time"])
+    assert not list(folder.glob("*.partial")), "no half-written summary or picture left behind"
+
+
+def test_a_disk_full_at_close_leaves_each_file_whole_and_says_the_summary_is_missing(tmp_path: Path) -> None:
+    """Nothing can grow (a 1-byte limit) when the record closes: the buffered rows, the bus log's
+    last container, summary.json cannot be written. Each file ends where its last whole write did,
+    and stderr says the summary is missing and how the run ended."""
+    folder = tmp_path / "full"
+    done = limited(RECORD_THEN_FULL, str(folder), "1", "at close")
+    assert done.returncode == 0, done.stderr
+    missing = f"wiprig: {folder / 'summary.json'} could not be written: {TOO_LARGE}; the run ended interrupted"
+    assert missing in done.stderr
+    summary = json.loads(done.stdout)
+    assert f"{folder / 'plant.csv'} could not be written: {TOO_LARGE}" in summary["close_error"]
+    assert f"{folder / 'bus.blf'} could not be written: {TOO_LARGE}" in summary["close_error"]
+    left = ["bus.blf", "controller.csv", "events.jsonl", "plant.csv", "scenario.toml"]
+    assert sorted(p.name for p in folder.iterdir()) == left, "no summary, no half-written one"
+    rows = assert_whole_lines(folder / "plant.csv")
+    assert len(rows) - 1 == 2000, "the two whole writes of 1000 rows; the last 500 were still buffered"
+    assert len(assert_whole_lines(folder / "controller.csv")) > 1
+    logged = list(can.BLFReader(str(folder / "bus.blf")))
+    assert 0 < len(logged) < 3 * 2500, "the containers written whole; the one still buffered is lost"
+    assert [m.timestamp for m in logged] == pytest.approx([(k // 3) * 1e-3 for k in range(len(logged))])
+    assert [json.loads(line)["details"]["k"] for line in (folder / "events.jsonl").read_text().splitlines()] == [
+        0, 500, 1000, 1500, 2000]  # fmt: skip
+
+
+def test_a_bus_log_that_fills_up_is_cut_back_to_its_last_whole_container(tmp_path: Path) -> None:
+    folder = tmp_path / "full"
+    done = limited(RECORD_THEN_FULL, str(folder), "60000", "frames")
+    assert done.returncode == 0, done.stderr
+    summary = json.loads(done.stdout)
+    assert summary["error"] == f"{folder / 'bus.blf'} could not be written: {TOO_LARGE}"
+    assert "close_error" not in summary, "the bus log was closed and cut when its write failed"
+    logged = list(can.BLFReader(str(folder / "bus.blf")))
+    assert 1000 < len(logged) < summary["sent"], "the whole containers, none of the half one"
+    for k, msg in enumerate(logged):  # a prefix of what was sent, frame for frame
+        assert (msg.arbitration_id, bytes(msg.data), msg.timestamp) == (0x100 + k % 256, k.to_bytes(8, "little"),
+                                                                        pytest.approx(k * 1e-4))  # fmt: skip
+    assert json.loads((folder / "summary.json").read_text())["status"] == "error"

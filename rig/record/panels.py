@@ -26,6 +26,8 @@ from typing import Any
 import numpy as np
 from matplotlib import colormaps
 from matplotlib.axes import Axes
+from matplotlib.lines import Line2D
+from matplotlib.patches import Patch
 
 FRICTION_LIMIT = 1.0  # friction_use at which the wheels slip sideways (plant-model.md)
 MIN_SPAN = {  # the least y span of a common panel, in its units: finer is round-off, not signal
@@ -63,15 +65,31 @@ def fault_windows(summary: Mapping[str, Any], t_end: float) -> list[FaultWindow]
             for f in injected if f["t_start"] <= t_end]  # fmt: skip
 
 
-def shade_faults(ax: Axes, windows: Sequence[FaultWindow], labelled: bool) -> None:
-    """Each window on a time panel; `labelled` names them in this panel's legend (one panel does)."""
+def shade_faults(ax: Axes, windows: Sequence[FaultWindow]) -> None:
+    """Each window on a time panel, unlabelled: `fault_legend` names them once, for the figure."""
     for i, w in enumerate(windows):
-        colour = FAULT_COLOURS[i % len(FAULT_COLOURS)]
-        label = f"fault {w.label}" if labelled else "_nolegend_"
         if w.end > w.start:
-            ax.axvspan(w.start, w.end, color=colour, alpha=FAULT_ALPHA, linewidth=0, label=label, gid=w.gid)
-        else:
-            ax.axvline(w.start, color=colour, linewidth=2.0, label=label, gid=w.gid)
+            ax.axvspan(w.start, w.end, color=_colour(i), alpha=FAULT_ALPHA, linewidth=0, gid=w.gid)
+        else:  # behind the curves and the events' ticks, as the spans are
+            ax.axvline(w.start, color=_colour(i), linewidth=2.0, zorder=0.5, gid=w.gid)
+
+
+def fault_legend(ax: Axes, windows: Sequence[FaultWindow]) -> None:
+    """One entry per fault window, above `ax` (the top panel) and across it: the faults named
+    once for the whole figure, clear of the curves and of the panel's own legend."""
+    if not windows:
+        return
+    handles = [Patch(color=_colour(i), alpha=FAULT_ALPHA) if w.end > w.start
+               else Line2D([], [], color=_colour(i), linewidth=2.0) for i, w in enumerate(windows)]  # fmt: skip
+    legend = ax.legend(handles, [f"fault {w.label}" for w in windows], loc="lower left", bbox_to_anchor=(0.0, 1.02),
+                       borderaxespad=0.0, ncols=min(len(windows), 3), fontsize=8)  # fmt: skip
+    legend.set_gid("faults")
+    ax.add_artist(legend)  # kept when the panel's own legend is made
+    legend.set_clip_on(False)  # add_artist clips it to the panel, which would leave it out of the layout
+
+
+def _colour(i: int) -> tuple[float, float, float]:
+    return FAULT_COLOURS[i % len(FAULT_COLOURS)]
 
 
 @dataclass(frozen=True)
@@ -97,10 +115,13 @@ EVENT_ROWS = (
 )
 
 
-def event_marks(row: EventRow, events: Sequence[Mapping[str, Any]], t_end: float) -> tuple[list[float], list[tuple[float, float]]]:
-    """(instants, bars as (start, length)) of one row from events in time order."""
+Bars = list[tuple[float, float]]  # (start, length) of each, as broken_barh takes them
+
+
+def event_marks(row: EventRow, events: Sequence[Mapping[str, Any]], t_end: float) -> tuple[list[float], Bars]:
+    """(instants, bars) of one row, from events in time order."""
     instants: list[float] = []
-    bars: list[tuple[float, float]] = []
+    bars: Bars = []
     opened: float | None = None
     for e in events:
         if e["name"] in row.names:
@@ -150,7 +171,7 @@ def draw_lateness(ax: Axes, realtime: Mapping[str, Any] | None, policy: str) -> 
     ax.axvline(realtime["step_us"], color="red", linestyle=":", linewidth=1.0,
                label=f"one step ({_duration_us(realtime['step_us'])}): the deadline")  # fmt: skip
     ax.set_xscale("log")
-    ax.set_xlim(left=floor, right=max(*values, realtime["step_us"]) * 20)
+    ax.set_xlim(left=floor, right=max(*values, realtime["step_us"]) * 5)  # room for the values' text
     ax.invert_yaxis()
     ax.set_xlabel("lateness of a step's start [us] (per-step lateness is not in the record: summary figures)")
     steps, overruns = realtime["steps"], realtime["overruns"]
@@ -180,7 +201,7 @@ def draw_friction(ax: Axes, t: np.ndarray, y: np.ndarray) -> None:
     gauge.set_xticks([])
     gauge.set_yticks([0.0, FRICTION_LIMIT], ["0", "limit"], fontsize=7)
     gauge.yaxis.tick_right()
-    gauge.set_title(f"peak\n{peak:.2g}", fontsize=7)
+    gauge.set_title(f"peak\n{peak:.3f}", fontsize=7)
 
 
 def at_least(ax: Axes, span: float) -> None:
@@ -191,18 +212,34 @@ def at_least(ax: Axes, span: float) -> None:
         ax.set_ylim(middle - 0.5 * span, middle + 0.5 * span)
 
 
-def fit_path(ax: Axes, x: np.ndarray, y: np.ndarray) -> None:
-    """Equal scale on both axes, the limits the path's extent plus a margin (at least
-    MIN_PATH_SPAN each); the panel's box takes the path's shape, not the other way round."""
+def path_limits(x: np.ndarray, y: np.ndarray) -> tuple[tuple[float, float], tuple[float, float]]:
+    """(x limits, y limits) of an x-y path: its extent plus a margin, at least MIN_PATH_SPAN each."""
     if not len(x):
-        return
+        return (-0.5 * MIN_PATH_SPAN, 0.5 * MIN_PATH_SPAN), (-0.5 * MIN_PATH_SPAN, 0.5 * MIN_PATH_SPAN)
     pad = PATH_MARGIN * max(float(np.ptp(x)), float(np.ptp(y)), MIN_PATH_SPAN)
-    for values, set_lim in ((x, ax.set_xlim), (y, ax.set_ylim)):
+    limits = []
+    for values in (x, y):
         lo, hi = float(values.min()) - pad, float(values.max()) + pad
         if hi - lo < MIN_PATH_SPAN:
             middle = 0.5 * (lo + hi)
             lo, hi = middle - 0.5 * MIN_PATH_SPAN, middle + 0.5 * MIN_PATH_SPAN
-        set_lim(lo, hi)
+        limits.append((lo, hi))
+    return limits[0], limits[1]
+
+
+def path_aspect(x: np.ndarray, y: np.ndarray) -> float:
+    """Height over width of the x-y path's limits, which the panel's box takes (report.py sizes
+    the panel by it, so the box fills its slot)."""
+    (x0, x1), (y0, y1) = path_limits(x, y)
+    return (y1 - y0) / (x1 - x0)
+
+
+def fit_path(ax: Axes, x: np.ndarray, y: np.ndarray) -> None:
+    """Equal scale on both axes, fitted to the path (path_limits): the panel's box takes the
+    path's shape, where "datalim" would pad the path out to the box with empty ground."""
+    xlim, ylim = path_limits(x, y)
+    ax.set_xlim(*xlim)
+    ax.set_ylim(*ylim)
     ax.set_aspect("equal", adjustable="box")
 
 

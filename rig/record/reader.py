@@ -116,7 +116,9 @@ class RunReader:
 
     @functools.cached_property
     def events(self) -> list[dict[str, Any]]:
-        lines = (self.folder / "events.jsonl").read_text().splitlines()
+        """events.jsonl, one dict per whole line; none in a folder without it (a bare plant.csv)."""
+        path = self.folder / "events.jsonl"
+        lines = path.read_text().splitlines() if path.is_file() else []
         return [json.loads(line) for line in lines if line.strip()]
 
     @functools.cached_property

@@ -1,11 +1,16 @@
-"""report.png: a run at a glance, drawn from the run folder's plant.csv, controller.csv and the metrics.
+"""report.png: a run at a glance, drawn from the run folder's plant.csv, controller.csv,
+events.jsonl, summary.json and the metrics.
 
-Six panels come from plant.csv for every run; when the record has a controller.csv
-(an in-process controller's internals), the panels listed for that law in
-CONTROLLER_PANELS follow, so a paper's controller is shown as the paper shows it
-(Li & Zhang's Figs. 2-8, Dao's phase switch). The panel lists are data: a law gets
-its figures by adding an entry, not code. The panels drawn are named in the PNG's
-own text chunks (`report_panels`), which is how a test knows what the figure holds.
+Every run has the COMMON_PANELS: six from plant.csv and the metrics (tilt, heading, speed,
+torque, friction, bus load) and the events strip from events.jsonl. When the record has a
+controller.csv (an in-process controller's internals), the panels listed for that law in
+CONTROLLER_PANELS follow, so a paper's controller is shown as the paper shows it (Li & Zhang's
+Figs. 2-8, Dao's phase switch). The panel lists are data: a law gets its figures by adding an
+entry, not code. A real-time run ends with its lateness. Every time panel shares one time axis
+and shows the injected faults' windows (rig.record.panels draws those, the events, the lateness,
+and keeps scales and legends readable). The panels drawn are named in the PNG's own text chunks
+(`report_panels`) and, in the figure `draw_report` returns, as each axes' label: that is how a
+test knows what the figure holds.
 
 Drawn with matplotlib's Agg canvas directly (no pyplot), so it needs no display
 and leaves the caller's matplotlib backend alone. The record is read with
@@ -36,9 +41,11 @@ from rig.record.panels import (
     draw_events,
     draw_friction,
     draw_lateness,
+    fault_legend,
     fault_windows,
     fit_path,
     legend_outside,
+    path_aspect,
     shade_faults,
 )
 from rig.record.reader import RecordCsv, RunReader
@@ -50,7 +57,7 @@ COLUMNS = ("time", "alpha", "theta", "v", "tau_L", "tau_R", "friction_use")
 # plant.csv columns the derived signals need; a record without them just draws fewer lines
 OPTIONAL_COLUMNS = ("x", "y", "phi_L", "phi_R", "F_lat")
 LOAD_BUDGET = 0.5  # worst-case bus load the message set must stay under (can-message-set.md)
-PANEL_HEIGHT = 2.3  # inches per panel
+PANEL_HEIGHT = 2.3  # inches per panel, on average: the figure is this times the panels tall
 PANELS_KEY, CONTROLLER_KEY = "wiprig panels", "wiprig controller"  # report.png text chunks
 DEG = math.degrees(1.0)
 
@@ -221,8 +228,9 @@ CONTROLLER_PANELS: dict[str, tuple[Panel, ...]] = {
     ),
 }
 COMMON_PANELS = ("tilt", "heading", "speed", "torque", "friction", "bus", "events")
-LATENESS_PANEL = "lateness"  # after the common ones, in a real-time run
-PANEL_WEIGHT = {"events": 1.3, "lateness": 0.9, "trajectory": 1.6}  # heights, in panels (others: 1)
+LATENESS_PANEL = "lateness"  # the last panel of a real-time run
+PANEL_WEIGHT = {"events": 1.3, "lateness": 0.9}  # heights, in panels (others: 1; an x-y path: by its shape)
+TRAJECTORY_WIDTH = 9.0  # inches: about the width an x-y panel's box gets in the 12 in figure
 
 
 def write_report(folder: Path, scenario: Scenario, metrics: Metrics | None) -> Path:
@@ -252,9 +260,9 @@ def draw_report(folder: Path, scenario: Scenario, metrics: Metrics | None) -> tu
     plant = reduce_plant(record.plant.path, scenario, list(dict.fromkeys(columns)), list(dict.fromkeys(derived)))
 
     realtime = scenario.rig.mode == "realtime"
-    names = [*COMMON_PANELS, *([LATENESS_PANEL] if realtime else []), *(p.name for p in panels)]
-    weights = [PANEL_WEIGHT.get(n, 1.0) for n in names]
-    fig = Figure(figsize=(12, PANEL_HEIGHT * sum(weights)), layout="constrained")
+    names = [*COMMON_PANELS, *(p.name for p in panels), *([LATENESS_PANEL] if realtime else [])]
+    height = PANEL_HEIGHT * len(names)  # the panels share it by their weights
+    fig = Figure(figsize=(12, height), layout="constrained")
     FigureCanvasAgg(fig)
     title = f"{scenario.name}: {summary.get('status', '?')}" + (f" ({law})" if internals is not None else "")
     if summary.get("error"):
@@ -262,7 +270,8 @@ def draw_report(folder: Path, scenario: Scenario, metrics: Metrics | None) -> tu
     if metrics and metrics.fall_time is not None:
         title += f", fell at {metrics.fall_time:.3f} s"
     fig.suptitle(title, fontsize=14)
-    axes = dict(zip(names, fig.subplots(len(names), 1, height_ratios=weights)))
+    rows = fig.subplots(len(names), 1, height_ratios=_weights(names, panels, plant, height))
+    axes = dict(zip(names, rows, strict=True))
     for name, ax in axes.items():
         ax.set_label(name)
     xy = {p.name for p in panels if p.xy}
@@ -286,8 +295,9 @@ def draw_report(folder: Path, scenario: Scenario, metrics: Metrics | None) -> tu
     for name in MIN_SPAN:
         at_least(axes[name], MIN_SPAN[name])
     windows = fault_windows(summary, t_end)
+    fault_legend(time_axes[0], windows)
     for ax in time_axes:
-        shade_faults(ax, windows, labelled=ax is time_axes[0])
+        shade_faults(ax, windows)
         if metrics and metrics.fall_time is not None:
             ax.axvline(metrics.fall_time, color="black", linewidth=0.8)
         ax.grid(True, linewidth=0.3)
@@ -296,6 +306,19 @@ def draw_report(folder: Path, scenario: Scenario, metrics: Metrics | None) -> tu
     for ax in axes.values():
         legend_outside(ax)
     return fig, names, law
+
+
+def _weights(names: Sequence[str], panels: Sequence[Panel], plant: Reduced, height: float) -> list[float]:
+    """Each panel's share of the figure's height: PANEL_WEIGHT's, and for an x-y path the share that
+    makes its box (equal scale, fitted to the path) as tall as the path's shape wants, within reason."""
+    weights = [PANEL_WEIGHT.get(n, 1.0) for n in names]
+    for panel in panels:
+        if panel.xy and all(line.column in plant.samples for line in panel.lines):
+            i = names.index(panel.name)
+            aspect = path_aspect(*(plant.samples[line.column] for line in panel.lines))
+            tall = min(max(aspect * TRAJECTORY_WIDTH, 0.6 * PANEL_HEIGHT), 2.5 * PANEL_HEIGHT)  # inches
+            weights[i] = (sum(weights) - weights[i]) * tall / (height - tall)
+    return weights
 
 
 def _draw_common(axes: Mapping[str, Axes], plant: Reduced, scenario: Scenario, metrics: Metrics | None) -> None:

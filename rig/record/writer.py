@@ -118,6 +118,9 @@ class RunRecord:
             self.bus_log_path = self.folder / f"bus.{log_format}"
             try:
                 self._bus_log = can.Logger(str(self.bus_log_path))
+                # its header on disk now: a disk that fills before the first container still
+                # leaves a log that a reader opens
+                self._bus_log.file.flush()
             except OSError as e:
                 raise write_error(self.bus_log_path, e) from None
             files.callback(self._closing, self._close_bus_log)
@@ -217,25 +220,18 @@ class RunRecord:
         of raised, so that every other file still closes and the summary names each that failed."""
         try:
             close()
-        except Exception as e:
+        except Exception as e:  # noqa: BLE001 - whatever stops a file closing, the others close and it is named
             self._close_problems.append(_message(e))
 
     def _close_bus_log(self) -> None:
-        if self._bus_log_error is not None:
-            return  # closed and cut when its write failed
-        try:
-            self._bus_log.stop()  # BLF: the last container, then the header
-        except OSError as e:
-            self._bus_log_error = write_error(self.bus_log_path, e)
-            self._abandon_bus_log()
-            raise self._bus_log_error from e
+        if self._bus_log_error is None:  # else it was closed and cut when its write failed
+            with self._writing_bus_log():
+                self._bus_log.stop()  # BLF: the last container, then the header
 
     def _abandon_bus_log(self) -> None:
         """Close the bus log's file without the writer's last writes, and cut it to whole objects."""
-        file = getattr(self._bus_log, "file", None)
-        if file is not None:
-            with contextlib.suppress(OSError):
-                file.close()
+        with contextlib.suppress(OSError):  # what it still buffers may reach the disk, or not: cut after it
+            self._bus_log.file.close()
         cut_bus_log(self.bus_log_path)
 
     # -- ending ----------------------------------------------------------------------------------
@@ -268,7 +264,7 @@ class RunRecord:
             return self._summary
         try:
             write_report(self.folder, self.scenario, self.metrics)
-        except Exception as e:  # the record must survive a broken plot: say why it is missing
+        except Exception as e:  # noqa: BLE001 - the record must survive a broken plot: say why it is missing
             self._summary["report_error"] = _message(e)
             self._write_summary()
         return self._summary

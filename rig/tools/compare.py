@@ -226,11 +226,17 @@ LOG_FOOT = 4.0  # a log panel's axis starts this factor under its smallest bar
 
 
 def plot_scores(scores: Sequence[Score], path: Path) -> Path:
-    """Small multiples, one per figure: bars grouped by scenario, one colour per controller, log
-    scale (the laws differ by orders of magnitude). What a log axis cannot draw is marked on the
-    panel's bottom edge instead of faked as a tiny bar: "0" for a zero, "n/a" for a figure not
-    measured (a tracking error of a run that ended before it was counted), x for a fall, a
-    failed run or a tilt that never settled."""
+    """compare.png: `draw_scores`, saved."""
+    draw_scores(scores).savefig(path, dpi=100)
+    return path
+
+
+def draw_scores(scores: Sequence[Score]) -> Figure:
+    """Small multiples, one per figure (each axes labelled with its key): bars grouped by scenario,
+    one colour per controller, log scale (the laws differ by orders of magnitude). What a log
+    axis cannot draw is marked on the panel's bottom edge instead of faked as a tiny bar: "0"
+    for a zero, "n/a" for a figure not measured (a tracking error of a run that ended before it
+    was counted), x for a fall, a failed run or a tilt that never settled."""
     scenarios = list(dict.fromkeys(s.scenario for s in scores))
     controllers = list(dict.fromkeys(s.controller for s in scores))
     by_pair = {(s.scenario, s.controller): s for s in scores}
@@ -242,6 +248,7 @@ def plot_scores(scores: Sequence[Score], path: Path) -> Path:
     width = 0.8 / max(len(controllers), 1)
     headers = {key: h for key, h, _ in FIGURES}
     for ax, key in zip(axes, PLOTTED):
+        ax.set_label(key)
         edge = ax.get_xaxis_transform()  # x in data, y in axes coordinates: the bottom edge is y = 0
         for j, name in enumerate(controllers):
             bars: list[tuple[float, float]] = []
@@ -270,5 +277,4 @@ def plot_scores(scores: Sequence[Score], path: Path) -> Path:
     for ax in axes[len(PLOTTED) :]:
         ax.set_visible(False)
     fig.legend(*axes[0].get_legend_handles_labels(), loc="outside lower center", ncols=len(controllers), fontsize=8)
-    fig.savefig(path, dpi=100)
-    return path
+    return fig
