@@ -4,16 +4,45 @@
 VENV   := .venv
 PY     := $(VENV)/bin/python
 WIPRIG := $(VENV)/bin/wiprig
+RUFF   := $(VENV)/bin/ruff
 FMU    := build/WheeledInvertedPendulum.fmu
 FMU_SOURCES := $(wildcard fmu/src/* fmu/include/*) fmu/variables.toml $(addprefix rig/plant/,build.py header.py model_description.py variables.py)
+LINTED := rig controllers can_dbc tests
+# pytest-xdist workers of the parallel part (auto: one a core); more pytest arguments for
+# each part, e.g. `make test PYTEST_ARGS=-x`
+JOBS   ?= auto
+PYTEST_ARGS ?=
 
-.PHONY: run test fmu clean
+.PHONY: run test lint test-parallel test-serial test-guest fmu clean
+.NOTPARALLEL:  # the parts of `make test` run one after the other, even under make -j
 
 run: $(FMU)
 	$(WIPRIG) run
 
-test: $(FMU)
-	$(PY) -m pytest
+# The whole suite, in this order:
+#   lint           ruff (lint and format check) and the import contracts (lint-imports)
+#   test-parallel  every test but the two kinds below, on JOBS workers (pytest-xdist);
+#                  tests that share a resource are pinned to one worker (xdist_group, --dist loadgroup)
+#   test-serial    the tests marked `serial`, one at a time with nothing beside them
+#                  (they need the default Zenoh port 7447 or the machine's timing to themselves)
+#   test-guest     the qemu guest suite (`vcan_guest`: scripts/vcan-run), alone: the emulated
+#                  guest is slow and its time depends on the host's load
+test: lint test-parallel test-serial test-guest
+
+lint: $(VENV)/.installed
+	$(RUFF) check $(LINTED)
+	$(RUFF) format --check $(LINTED)
+	$(VENV)/bin/lint-imports
+
+test-parallel: $(FMU)
+	$(PY) -m pytest -n $(JOBS) --dist loadgroup -m "not vcan_guest and not serial" $(PYTEST_ARGS)
+
+# exit status 5 (no test selected) is fine here: no test may need to run alone
+test-serial: $(FMU)
+	$(PY) -m pytest -p no:xdist -m "serial and not vcan_guest" $(PYTEST_ARGS); s=$$?; [ $$s -eq 0 ] || [ $$s -eq 5 ]
+
+test-guest: $(FMU)
+	$(PY) -m pytest -p no:xdist -m vcan_guest $(PYTEST_ARGS)
 
 fmu: $(FMU)
 

@@ -36,8 +36,22 @@ class Frame(can.Message):
     """
 
     __slots__ = ()
-    _SLOTS = frozenset({"timestamp", "arbitration_id", "is_extended_id", "is_remote_frame", "is_error_frame", "channel",
-                        "dlc", "data", "is_fd", "is_rx", "bitrate_switch", "error_state_indicator"})  # fmt: skip
+    _SLOTS = frozenset(
+        {
+            "timestamp",
+            "arbitration_id",
+            "is_extended_id",
+            "is_remote_frame",
+            "is_error_frame",
+            "channel",
+            "dlc",
+            "data",
+            "is_fd",
+            "is_rx",
+            "bitrate_switch",
+            "error_state_indicator",
+        }
+    )
 
     @classmethod
     def of(cls, timestamp: float, arbitration_id: int, data: bytes) -> Frame:
@@ -59,7 +73,9 @@ class Frame(can.Message):
 
 _MESSAGE_SLOTS = {s for c in can.Message.__mro__ for s in getattr(c, "__slots__", ()) if s != "__weakref__"}
 if _MESSAGE_SLOTS != Frame._SLOTS:
-    raise ImportError(f"python-can's Message slots changed ({sorted(_MESSAGE_SLOTS ^ Frame._SLOTS)}): update rig.can_db.Frame")
+    raise ImportError(
+        f"python-can's Message slots changed ({sorted(_MESSAGE_SLOTS ^ Frame._SLOTS)}): update rig.can_db.Frame"
+    )
 
 
 _INT_CODES = {8: "b", 16: "h", 32: "i", 64: "q"}  # lower case: signed, upper case: unsigned
@@ -237,7 +253,9 @@ class RigDatabase:
                 if m.name in self._by_name:
                     raise ValueError(f"message name {m.name} is defined twice")
                 if m.frame_id in self._by_id:
-                    raise ValueError(f"frame ID 0x{m.frame_id:03X} is used by {self._by_id[m.frame_id].name} and {m.name}")
+                    raise ValueError(
+                        f"frame ID 0x{m.frame_id:03X} is used by {self._by_id[m.frame_id].name} and {m.name}"
+                    )
                 self._by_name[m.name] = m
                 self._by_id[m.frame_id] = m
         self._codecs = {name: Codec(m) for name, m in self._by_name.items()}
@@ -255,7 +273,9 @@ class RigDatabase:
             if match and m.senders and m.senders[0] in _DRIVE_SIDES:
                 nodes[_DRIVE_SIDES[m.senders[0]]] = int(match.group(1))
         if set(nodes) != set(_DRIVE_SIDES.values()):
-            raise DatabaseError(f"the DBC names drive nodes for {sorted(nodes)}, not both {sorted(_DRIVE_SIDES.values())}")
+            raise DatabaseError(
+                f"the DBC names drive nodes for {sorted(nodes)}, not both {sorted(_DRIVE_SIDES.values())}"
+            )
         return {side: nodes[side] for side in ("left", "right")}
 
     def message(self, name: str) -> Message:

@@ -117,11 +117,22 @@ class E2EProfile:
         if crc.length != 8 or not aligned:
             raise ValueError(f"{message.name}.{crc.name}: the CRC must be one whole byte")
         order = attribute("E2ECrcByteOrder")
-        spec = CrcSpec(int(attribute("E2ECrcPoly")), int(attribute("E2ECrcInit")), int(attribute("E2ECrcXorOut")),
-                       reverse=order == "reverse")  # fmt: skip
-        return cls(codec=codec, counter_signal=counter.name, crc_signal=crc.name, crc=spec, crc_byte=crc.start // 8,
-                   counter_modulo=1 << counter.length, max_delta_counter=int(attribute("E2EMaxDeltaCounter")),
-                   timeout=int(attribute("E2ETimeoutMs")) / 1000.0)  # fmt: skip
+        spec = CrcSpec(
+            int(attribute("E2ECrcPoly")),
+            int(attribute("E2ECrcInit")),
+            int(attribute("E2ECrcXorOut")),
+            reverse=order == "reverse",
+        )
+        return cls(
+            codec=codec,
+            counter_signal=counter.name,
+            crc_signal=crc.name,
+            crc=spec,
+            crc_byte=crc.start // 8,
+            counter_modulo=1 << counter.length,
+            max_delta_counter=int(attribute("E2EMaxDeltaCounter")),
+            timeout=int(attribute("E2ETimeoutMs")) / 1000.0,
+        )
 
     def crc_of(self, payload: bytes | bytearray) -> int:
         """The CRC over every payload byte but the CRC byte."""
@@ -140,8 +151,11 @@ def profiles(db: RigDatabase | None = None) -> dict[str, E2EProfile]:
 
 def protect(profile: E2EProfile, values: Mapping[str, float], counter: int) -> bytes:
     """The payload of `values` (every signal but the counter and the CRC) with `counter` and its CRC."""
-    payload = bytearray(profile.codec.encode({**values, profile.counter_signal: counter % profile.counter_modulo,
-                                              profile.crc_signal: 0}))  # fmt: skip
+    payload = bytearray(
+        profile.codec.encode(
+            {**values, profile.counter_signal: counter % profile.counter_modulo, profile.crc_signal: 0}
+        )
+    )
     payload[profile.crc_byte] = profile.crc_of(payload)
     return bytes(payload)
 
@@ -206,8 +220,13 @@ class ProtectedSender:
 
     def frame(self, values: Mapping[str, float], t: float) -> Frame:
         codec = self.profile.codec
-        return Frame(timestamp=t, arbitration_id=codec.frame_id, is_extended_id=False, dlc=codec.length,
-                     data=self.payload(values))  # fmt: skip
+        return Frame(
+            timestamp=t,
+            arbitration_id=codec.frame_id,
+            is_extended_id=False,
+            dlc=codec.length,
+            data=self.payload(values),
+        )
 
     def _apply(self, field: str, correct: int, modulo: int) -> int:
         d = self._disturbances.get(field)
@@ -268,12 +287,21 @@ class E2EReceiver:
     then commands zero torque).
     """
 
-    def __init__(self, profile: E2EProfile, *, max_delta_counter: int | None = None, timeout: float | None = None,
-                 sync_frames: int = 0, t0: float = 0.0) -> None:  # fmt: skip
+    def __init__(
+        self,
+        profile: E2EProfile,
+        *,
+        max_delta_counter: int | None = None,
+        timeout: float | None = None,
+        sync_frames: int = 0,
+        t0: float = 0.0,
+    ) -> None:
         self.profile = profile
         self.max_delta_counter = profile.max_delta_counter if max_delta_counter is None else max_delta_counter
         if not 1 <= self.max_delta_counter < profile.counter_modulo - 1:
-            raise ValueError(f"max_delta_counter must be in 1..{profile.counter_modulo - 2}, got {self.max_delta_counter}")
+            raise ValueError(
+                f"max_delta_counter must be in 1..{profile.counter_modulo - 2}, got {self.max_delta_counter}"
+            )
         self.timeout = profile.timeout if timeout is None else timeout
         self.sync_frames = sync_frames
         self.state = E2EStatus.INITIAL

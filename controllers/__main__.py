@@ -37,26 +37,38 @@ class _BusSettings:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m controllers", description=__doc__.splitlines()[0])
-    p.add_argument("--controller", type=law_argument, metavar="LAW",
-                   help="control law: a name, module:Class or file.py:Class (default: the scenario's)")  # fmt: skip
+    p.add_argument(
+        "--controller",
+        type=law_argument,
+        metavar="LAW",
+        help="control law: a name, module:Class or file.py:Class (default: the scenario's)",
+    )
     p.add_argument("--scenario", default="default", help="scenario name or TOML file (default: default)")
     p.add_argument("--interface", default=None, help="python-can interface (default: the scenario's)")
     p.add_argument("--channel", default=None, help="bus channel (default: the scenario's)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a scenario field")
     p.add_argument("--duration", type=float, default=None, help="stop after this many wall-clock seconds")
-    p.add_argument("--stale-timeout", type=float, default=None, metavar="S",
-                   help="safe state after S wall-clock s without an IMU sample (default: 3 sample periods "
-                        "in real time; the rig's lockstep_timeout when the scenario is lockstep)")  # fmt: skip
+    p.add_argument(
+        "--stale-timeout",
+        type=float,
+        default=None,
+        metavar="S",
+        help="safe state after S wall-clock s without an IMU sample (default: 3 sample periods "
+        "in real time; the rig's lockstep_timeout when the scenario is lockstep)",
+    )
     p.add_argument("--rig-id", default=None, help="publish internals on wiprig/<rig-id>/controller/<name> over Zenoh")
-    p.add_argument("--zenoh-connect", action="append", metavar="ENDPOINT", help="the rig's (or a router's) Zenoh endpoint")
+    p.add_argument(
+        "--zenoh-connect", action="append", metavar="ENDPOINT", help="the rig's (or a router's) Zenoh endpoint"
+    )
     args = p.parse_args(argv)
     telemetry = None
     try:
         doc = resolved_scenario(args.scenario, args.set)
         config = NodeConfig.from_scenario(doc, args.controller)
         bus_table = doc["bus"]
-        settings = _BusSettings(args.interface or bus_table["interface"], args.channel or bus_table["channel"],
-                                bus_table["bitrate"])  # fmt: skip
+        settings = _BusSettings(
+            args.interface or bus_table["interface"], args.channel or bus_table["channel"], bus_table["bitrate"]
+        )
         if args.rig_id:  # a peer that listens nowhere: it joins the rig's session or a router
             from controllers.telemetry import NodeTelemetry
 
@@ -91,7 +103,15 @@ def main(argv: list[str] | None = None) -> int:
 def resolved_scenario(scenario: str, overrides: list[str]) -> dict[str, Any]:
     """The scenario document with every value explicit: from the rig's `wiprig scenario` where
     the rig is installed, else read from `scenario` as a resolved file."""
-    cmd = [sys.executable, "-m", "rig.cli", "scenario", scenario, "--json", *(a for o in overrides for a in ("--set", o))]
+    cmd = [
+        sys.executable,
+        "-m",
+        "rig.cli",
+        "scenario",
+        scenario,
+        "--json",
+        *(a for o in overrides for a in ("--set", o)),
+    ]
     try:
         out = subprocess.run(cmd, capture_output=True, text=True, check=False)
     except OSError as e:

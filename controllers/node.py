@@ -78,10 +78,12 @@ class ControllerNode:
             self._handlers[self._id(node, "Get_Encoder_Estimates")] = self._encoder_handler(side)
             self._handlers[self._id(node, "Heartbeat")] = self._heartbeat_handler(side)
         for name, handler in (
-            ("SampleTime", self._on_sample_time), ("GroupCounter", self._on_group_counter),
-            ("Quaternion", self._on_quaternion), ("RateOfTurn", self._on_rate_of_turn),
+            ("SampleTime", self._on_sample_time),
+            ("GroupCounter", self._on_group_counter),
+            ("Quaternion", self._on_quaternion),
+            ("RateOfTurn", self._on_rate_of_turn),
             ("Acceleration", self._on_acceleration),
-        ):  # fmt: skip
+        ):
             self._handlers[self.db.message(name).frame_id] = handler
         self._codec_by_id = {m.frame_id: self.db.codec(m.name) for m in self.db.messages}
 
@@ -101,10 +103,14 @@ class ControllerNode:
         node = AXES[side]
         mode = f"Axis{node}_Set_Controller_Mode"
         self._send(node, "Clear_Errors", {"Identify": 0})
-        self._send(node, "Set_Controller_Mode", {
-            "Control_Mode": self.db.choice(mode, "Control_Mode", "TORQUE_CONTROL"),
-            "Input_Mode": self.db.choice(mode, "Input_Mode", "PASSTHROUGH"),
-        })  # fmt: skip
+        self._send(
+            node,
+            "Set_Controller_Mode",
+            {
+                "Control_Mode": self.db.choice(mode, "Control_Mode", "TORQUE_CONTROL"),
+                "Input_Mode": self.db.choice(mode, "Input_Mode", "PASSTHROUGH"),
+            },
+        )
         self._send(node, "Set_Input_Torque", {"Input_Torque": 0.0})
         self._send(node, "Set_Axis_State", {"Axis_Requested_State": self._closed_loop})
         self._last_rearm[side] = now

@@ -143,6 +143,7 @@ def _run_captured(engine: str, body: Callable[[], np.ndarray]) -> tuple[np.ndarr
 
 # --------------------------------------------------------------------------- helpers
 
+
 def _result_array(outputs: Sequence[str], is_bool: Mapping[str, bool], n_rows: int) -> np.ndarray:
     dtype = [("time", "f8")] + [(name, "?" if is_bool[name] else "f8") for name in outputs]
     result = np.zeros(n_rows, dtype=dtype)
@@ -389,6 +390,7 @@ class _LibcosimFileObserver:
 
 # --------------------------------------------------------------------------- Ecos
 
+
 def simulate_ecos(
     fmu: Path,
     start_values: StartValues,
@@ -462,6 +464,7 @@ def simulate_ecos(
 
 
 # --------------------------------------------------------------------------- fmpy
+
 
 def simulate_fmpy_cs(
     fmu: Path,
@@ -546,6 +549,7 @@ def simulate_fmpy_cs(
 
 
 # --------------------------------------------------------------------------- comparison
+
 
 def max_differences(a: np.ndarray, b: np.ndarray, names: Sequence[str] | None = None) -> dict[str, float]:
     """Largest absolute difference per column (Booleans: number of rows that differ)."""

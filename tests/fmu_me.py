@@ -40,9 +40,7 @@ class ModelExchange:
         self.event_update()
         self.fmu.enterContinuousTimeMode()
         self.nx = self.md.numberOfContinuousStates
-        assert [v.name for v in self.md.modelVariables if v.derivative is not None] == [
-            f"der({s})" for s in STATES
-        ]
+        assert [v.name for v in self.md.modelVariables if v.derivative is not None] == [f"der({s})" for s in STATES]
 
     def set(self, values: Mapping[str, float | bool]) -> None:
         for name, value in values.items():
@@ -118,12 +116,20 @@ def simulate_me_sampled(
     """
     fmu = me.fmu
     solver = CVodeSolver(
-        nx=me.nx, nz=me.md.numberOfEventIndicators,
-        get_x=fmu.getContinuousStates, set_x=fmu.setContinuousStates,
-        get_dx=fmu.getDerivatives, get_z=fmu.getEventIndicators,
-        get_nominals=fmu.getNominalsOfContinuousStates, set_time=fmu.setTime,
-        input=_HeldInputs(), startTime=0.0, maxStep=dt, relativeTolerance=rtol, maxNumSteps=100000,
-    )  # fmt: skip
+        nx=me.nx,
+        nz=me.md.numberOfEventIndicators,
+        get_x=fmu.getContinuousStates,
+        set_x=fmu.setContinuousStates,
+        get_dx=fmu.getDerivatives,
+        get_z=fmu.getEventIndicators,
+        get_nominals=fmu.getNominalsOfContinuousStates,
+        set_time=fmu.setTime,
+        input=_HeldInputs(),
+        startTime=0.0,
+        maxStep=dt,
+        relativeTolerance=rtol,
+        maxNumSteps=100000,
+    )
     rows = [me.get(*outputs)]
     t = 0.0
     for i in range(n_steps):

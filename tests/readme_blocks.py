@@ -22,7 +22,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
 
-_BLOCK = re.compile(r"(?:<!-- readme-test: (?P<tag>.*?) -->\n)?```(?P<lang>\w*)\n(?P<body>.*?)```", re.S)
+_BLOCK = re.compile(r"(?:<!-- readme-test: (?P<tag>.*?) -->\n)?```(?P<lang>\w*)\n(?P<body>.*?)```", re.DOTALL)
 
 
 @dataclass(frozen=True)
@@ -56,8 +56,10 @@ def blocks(readme: Path = README) -> list[Block]:
         word = word.rstrip(":;")
         mode = word or ("sh" if m.group("lang") == "sh" else "")
         if not mode:
-            raise ValueError(f"README.md:{text.count(chr(10), 0, m.start('body'))}: a {m.group('lang') or 'plain'} "
-                             "block needs a readme-test comment saying how it runs")  # fmt: skip
+            raise ValueError(
+                f"README.md:{text.count(chr(10), 0, m.start('body'))}: a {m.group('lang') or 'plain'} "
+                "block needs a readme-test comment saying how it runs"
+            )
         out.append(Block(text.count("\n", 0, m.start("body")), mode, rest.strip(), m.group("lang"), m.group("body")))
     return out
 

@@ -236,9 +236,17 @@ def _derive() -> _Model:
     # Reduced stick dynamics for the linearisation: q' = S(q) u.
     u_sym = sp.Matrix(sp.symbols("v omega alpha_dot", real=True))
     v_s, om_s, ad_s = u_sym
-    basis = sp.Matrix([
-        v_s * sp.cos(th), v_s * sp.sin(th), om_s, ad_s, (v_s - b * om_s) / r, (v_s + b * om_s) / r, 0,
-    ])
+    basis = sp.Matrix(
+        [
+            v_s * sp.cos(th),
+            v_s * sp.sin(th),
+            om_s,
+            ad_s,
+            (v_s - b * om_s) / r,
+            (v_s + b * om_s) / r,
+            0,
+        ]
+    )
     if sp.simplify(constraints * basis) != sp.zeros(4, 1):
         raise AssertionError("S(q) u does not satisfy the stick constraints")
     s_mat = basis.jacobian(u_sym)
@@ -255,18 +263,23 @@ def _derive() -> _Model:
     t, h = sp.symbols("t h", real=True)
     th_t, al_t, v_t, vl_t = (sp.Function(n)(t) for n in ("th", "al", "v", "vl"))
     rot_t = _rot_z(th_t) * _rot_y(al_t)
-    point_vel = (
-        sp.Matrix([v_t * sp.cos(th_t) - vl_t * sp.sin(th_t), v_t * sp.sin(th_t) + vl_t * sp.cos(th_t), 0])
-        + (h * rot_t * ez).diff(t)
-    )
+    point_vel = sp.Matrix([v_t * sp.cos(th_t) - vl_t * sp.sin(th_t), v_t * sp.sin(th_t) + vl_t * sp.cos(th_t), 0]) + (
+        h * rot_t * ez
+    ).diff(t)
     specific_force = rot_t.T * (point_vel.diff(t) + g * ez)
     gyro = _vee(rot_t.T * rot_t.diff(t))
     imu_syms = sp.symbols("theta alpha v v_lat omega alpha_dot v_dot v_lat_dot omega_dot alpha_ddot", real=True)
     derivs = [
-        (th_t.diff(t, 2), imu_syms[8]), (al_t.diff(t, 2), imu_syms[9]),
-        (th_t.diff(t), imu_syms[4]), (al_t.diff(t), imu_syms[5]),
-        (v_t.diff(t), imu_syms[6]), (vl_t.diff(t), imu_syms[7]),
-        (th_t, imu_syms[0]), (al_t, imu_syms[1]), (v_t, imu_syms[2]), (vl_t, imu_syms[3]),
+        (th_t.diff(t, 2), imu_syms[8]),
+        (al_t.diff(t, 2), imu_syms[9]),
+        (th_t.diff(t), imu_syms[4]),
+        (al_t.diff(t), imu_syms[5]),
+        (v_t.diff(t), imu_syms[6]),
+        (vl_t.diff(t), imu_syms[7]),
+        (th_t, imu_syms[0]),
+        (al_t, imu_syms[1]),
+        (v_t, imu_syms[2]),
+        (vl_t, imu_syms[3]),
     ]
     imu = sp.simplify(sp.Matrix([gyro, specific_force]).subs(derivs))
 
@@ -415,9 +428,7 @@ def linearisation(params: Mapping[str, float | bool]) -> tuple[np.ndarray, np.nd
     return a_full[np.ix_(rows, rows)], b_full[np.ix_(rows, [0, 1])]
 
 
-def linearisation_full(
-    params: Mapping[str, float | bool], theta0: float = 0.0
-) -> tuple[np.ndarray, np.ndarray]:
+def linearisation_full(params: Mapping[str, float | bool], theta0: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """Analytic linearisation about upright rest at heading ``theta0``.
 
     State :data:`LIN_STATE_FULL` = ``[x, y, theta, alpha, v, omega,
@@ -452,10 +463,16 @@ def imu(
     minus gravity; ``[0, 0, +g]`` at rest upright).
     """
     values = [
-        float(state["theta"]), float(state["alpha"]), float(state["v"]), float(state.get("v_lat", 0.0)),
-        float(state["omega"]), float(state["alpha_dot"]),
-        float(accelerations["v_dot"]), float(accelerations["v_lat_dot"]),
-        float(accelerations["omega_dot"]), float(accelerations["alpha_ddot"]),
+        float(state["theta"]),
+        float(state["alpha"]),
+        float(state["v"]),
+        float(state.get("v_lat", 0.0)),
+        float(state["omega"]),
+        float(state["alpha_dot"]),
+        float(accelerations["v_dot"]),
+        float(accelerations["v_lat_dot"]),
+        float(accelerations["omega_dot"]),
+        float(accelerations["alpha_ddot"]),
     ]
     out = np.asarray(_model().imu(_resolve(params)[1], values, float(h)), dtype=float).ravel()
     return out[:3], out[3:]

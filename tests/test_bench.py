@@ -13,13 +13,20 @@ import pytest
 
 from rig.tools.bench import QUICK, SWEEP_RATES
 
+pytestmark = pytest.mark.xdist_group("bench")  # one worker: the module's ~100 s bench fixture is measured once
+
 RATES = ("bare_steps_per_s", "peer_rtf", "rig_rtf", "rig_vs_peer", "bus_floor_rtf", "bus_floor_vs_peer")
 
 
 @pytest.fixture(scope="module")
 def bench(plant_fmu2) -> dict:
-    p = subprocess.run([sys.executable, "-m", "rig.cli", "bench", "--quick", "--json"],
-                       capture_output=True, text=True, timeout=900, check=False)  # fmt: skip
+    p = subprocess.run(
+        [sys.executable, "-m", "rig.cli", "bench", "--quick", "--json"],
+        capture_output=True,
+        text=True,
+        timeout=900,
+        check=False,
+    )
     assert p.returncode == 0, p.stderr[-3000:]
     return json.loads(p.stdout)
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import threading
@@ -27,6 +28,7 @@ from rig.campaign import CampaignError, case_seed, cases, design_points, grid_le
 from rig.cli import main
 
 pytestmark = pytest.mark.xdist_group("campaign")
+pytest_plugins = ["pytester"]
 
 VENV = ROOT / ".venv" / "bin"
 CAMPAIGN = """
@@ -75,8 +77,11 @@ def listening(*roots: int) -> Iterator[set[str]]:
                 with suppress(psutil.Error):  # a process that ended meanwhile
                     for proc in [psutil.Process(root), *psutil.Process(root).children(recursive=True)]:
                         with suppress(psutil.Error):
-                            seen.update(f"{c.laddr.ip}:{c.laddr.port}" for c in proc.net_connections("inet")
-                                        if c.status == psutil.CONN_LISTEN)  # fmt: skip
+                            seen.update(
+                                f"{c.laddr.ip}:{c.laddr.port}"
+                                for c in proc.net_connections("inet")
+                                if c.status == psutil.CONN_LISTEN
+                            )
             stop.wait(0.1)
 
     thread = threading.Thread(target=sample, daemon=True)
@@ -111,8 +116,9 @@ def uninterrupted(two_workers: tuple[pa.Table, set[str], Path]) -> pa.Table:
     return comparable(two_workers[0])
 
 
-def test_two_workers_give_one_row_per_case_and_the_one_worker_table(campaign_file: Path, two_workers,
-                                                                     tmp_path: Path) -> None:  # fmt: skip
+def test_two_workers_give_one_row_per_case_and_the_one_worker_table(
+    campaign_file: Path, two_workers, tmp_path: Path
+) -> None:
     table, seen, out = two_workers
     assert_loopback_only(seen)
     spec = load_campaign(campaign_file)
@@ -151,13 +157,24 @@ def _wait_for(condition, what: str, timeout: float = 120) -> None:
 def test_an_existing_dask_cluster_on_loopback(campaign_file: Path, uninterrupted: pa.Table, tmp_path: Path) -> None:
     scheduler_file = tmp_path / "scheduler.json"
     loopback = ["--host", "127.0.0.1", "--no-dashboard", "--dashboard-address", "127.0.0.1:0"]
-    processes = [subprocess.Popen([VENV / "dask", "scheduler", "--port", "0", *loopback, "--scheduler-file",
-                                   scheduler_file], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]  # fmt: skip
+    processes = [
+        subprocess.Popen(
+            [VENV / "dask", "scheduler", "--port", "0", *loopback, "--scheduler-file", scheduler_file],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+    ]
     try:
         _wait_for(scheduler_file.is_file, "the scheduler's address")
         address = json.loads(scheduler_file.read_text())["address"]
-        processes += [subprocess.Popen([VENV / "dask", "worker", address, "--nthreads", "1", *loopback],
-                                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL) for _ in range(2)]  # fmt: skip
+        processes += [
+            subprocess.Popen(
+                [VENV / "dask", "worker", address, "--nthreads", "1", *loopback],
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+            )
+            for _ in range(2)
+        ]
         with listening(os.getpid(), *(p.pid for p in processes)) as seen:
             result = run_campaign(campaign_file, tmp_path / "out", scheduler=address, progress=False)
         assert_loopback_only(seen)
@@ -171,8 +188,12 @@ def test_an_existing_dask_cluster_on_loopback(campaign_file: Path, uninterrupted
 
 
 def _wiprig_campaign(*args: str | Path) -> subprocess.Popen:
-    return subprocess.Popen([VENV / "wiprig", "campaign", *map(str, args), "--quiet"], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)  # fmt: skip
+    return subprocess.Popen(
+        [VENV / "wiprig", "campaign", *map(str, args), "--quiet"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
 
 
 def _rows(out: Path) -> int:
@@ -212,8 +233,9 @@ def test_a_worker_killed_mid_case_loses_nothing(campaign_file: Path, uninterrupt
     assert row["worker"] != f"{os.uname().nodename}:{worker.pid}", f"{case_id}, killed with its worker, ran elsewhere"
 
 
-def test_an_interrupted_campaign_resumes_to_the_same_table(campaign_file: Path, uninterrupted: pa.Table,
-                                                           tmp_path: Path) -> None:  # fmt: skip
+def test_an_interrupted_campaign_resumes_to_the_same_table(
+    campaign_file: Path, uninterrupted: pa.Table, tmp_path: Path
+) -> None:
     own = tmp_path / "small.toml"  # a copy: this test edits it at the end
     own.write_text(campaign_file.read_text())
     out = tmp_path / "out"
@@ -291,9 +313,11 @@ def test_the_design_is_the_files_alone(campaign_file: Path, tmp_path: Path) -> N
     spec = load_campaign(campaign_file)
     assert cases(spec) == cases(load_campaign(campaign_file)), "the same file, the same cases"
     grid = tmp_path / "grid.toml"
-    grid.write_text("[campaign]\ncontrollers = ['lqr']\nsamples = 20\nmethod = 'grid'\n[vary]\n"
-                    '"plant.m_body" = { uniform = [8.0, 14.0] }\n"plant.l_com" = { uniform = [0.8, 1.2] }\n'
-                    '"rig.command_latency" = { choice = [0.0, 0.002, 0.005] }\n')  # fmt: skip
+    grid.write_text(
+        "[campaign]\ncontrollers = ['lqr']\nsamples = 20\nmethod = 'grid'\n[vary]\n"
+        '"plant.m_body" = { uniform = [8.0, 14.0] }\n"plant.l_com" = { uniform = [0.8, 1.2] }\n'
+        '"rig.command_latency" = { choice = [0.0, 0.002, 0.005] }\n'
+    )
     spec = load_campaign(grid)
     assert grid_levels(spec) == {"plant.m_body": 3, "plant.l_com": 2, "rig.command_latency": 3}, "18 <= 20 cases"
     values = sorted({c.values["plant.m_body"] for c in cases(spec)})
@@ -306,3 +330,69 @@ def test_the_readme_campaign_file_loads_and_every_case_resolves(tmp_path: Path) 
     path.write_text(block.body)
     spec = load_campaign(path)
     assert len(cases(spec)) == spec.campaign.samples * len(spec.campaign.controllers)
+
+
+# -- the pytest plugin's rig_campaign: statistical requirements in a user's test -----------------------
+
+USER_CAMPAIGN = """
+[campaign]
+scenario = "default"
+controllers = ["lqr"]
+samples = 4
+seed = 7
+duration = 2.5
+[vary]
+"plant.m_body" = { uniform = [8.0, 14.0] }
+"plant.alpha_0" = { choice = [0.0, 0.9] }          # 0.9 rad: some fall
+"""
+
+USER_TESTS = """
+def test_holds(rig_campaign):
+    result = rig_campaign("robustness.toml", workers=2)
+    result.p_fall("lqr").is_below(0.99, confidence=0.95)
+    result.metric("lqr", "tilt_max").quantile(0.5).is_below(1.5)
+
+def test_rarely_falls(rig_campaign):
+    result = rig_campaign("robustness.toml", workers=0)
+    result.p_fall("lqr").is_below(0.02, confidence=0.95)
+
+def test_tilts_little(rig_campaign):
+    result = rig_campaign("robustness.toml", workers=0)
+    result.metric("lqr", "tilt_rms_settled").quantile(0.95).is_below(0.001)
+"""
+
+
+def test_rig_campaign_requirements_fail_with_the_interval_the_worst_cases_and_their_records(
+    pytester: pytest.Pytester,
+) -> None:
+    pytester.makefile(".toml", robustness=USER_CAMPAIGN)
+    pytester.makepyfile(test_user=USER_TESTS)
+    records = pytester.path / "kept"
+    result = pytester.runpytest_subprocess("--rig-records", str(records), "-p", "no:cacheprovider")
+    result.assert_outcomes(passed=1, failed=2)
+    out = result.stdout.str()
+    falls = re.search(
+        r"P\(fall\) of lqr must be below 2 % at 95 % confidence \(the upper bound of its Wilson "
+        r"interval\), but it is (\d)/4 = [\d.]+ % \[([\d.]+), ([\d.]+)\] %: \d fall\(s\)",
+        out,
+    )
+    assert falls, out
+    assert float(falls[3]) >= 2.0
+    fell = re.findall(
+        r"  (lqr/\d{4}): fell at [\d.]+ s \(plant.m_body=[\d.]+, plant.alpha_0=0.9, faults: none\); "
+        r"record: (\S+)",
+        out,
+    )
+    assert len(fell) == int(falls[1]), out
+    tilt = re.search(
+        r"p95 of tilt_rms_settled of lqr must be below 0.001, but it is [\d.e-]+ over 4 cases "
+        r"\(4 at or above 0.001\)",
+        out,
+    )
+    assert tilt, out
+    worst = re.findall(r"  (lqr/\d{4}): tilt_rms_settled [\d.e-]+( \(fell\))? \(.*\); record: (\S+)", out)
+    assert len(worst) == 4 and any(not f for _, f, _ in worst), "cases that stayed up too"
+    for _, record in fell + [(c, r) for c, _, r in worst]:
+        assert Path(record).is_relative_to(records) and (Path(record) / "plant.csv").is_file(), record
+    kept = records / "test_user.py_test_tilts_little" / "campaign0"
+    assert (kept / "campaign.md").is_file() and (kept / "results.csv").is_file(), "the report beside the records"

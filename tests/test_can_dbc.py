@@ -47,9 +47,19 @@ XSENS = {  # message: (ID, DLC, cycle time ms, {signal: scale})
     "Acceleration": (0x034, 6, 5, {"AccX": 2**-8, "AccY": 2**-8, "AccZ": 2**-8}),
 }
 ODRIVE_ERRORS = {"WATCHDOG_TIMER_EXPIRED": 0x01000000, "ESTOP_REQUESTED": 0x02000000, "MISSING_INPUT": 0x40}
-AXIS_STATES = {"UNDEFINED": 0, "IDLE": 1, "STARTUP_SEQUENCE": 2, "FULL_CALIBRATION_SEQUENCE": 3, "MOTOR_CALIBRATION": 4,
-               "ENCODER_INDEX_SEARCH": 6, "ENCODER_OFFSET_CALIBRATION": 7, "CLOSED_LOOP_CONTROL": 8, "LOCKIN_SPIN": 9,
-               "ENCODER_DIR_FIND": 10, "HOMING": 11}
+AXIS_STATES = {
+    "UNDEFINED": 0,
+    "IDLE": 1,
+    "STARTUP_SEQUENCE": 2,
+    "FULL_CALIBRATION_SEQUENCE": 3,
+    "MOTOR_CALIBRATION": 4,
+    "ENCODER_INDEX_SEARCH": 6,
+    "ENCODER_OFFSET_CALIBRATION": 7,
+    "CLOSED_LOOP_CONTROL": 8,
+    "LOCKIN_SPIN": 9,
+    "ENCODER_DIR_FIND": 10,
+    "HOMING": 11,
+}
 CONTROL_MODES = {"VOLTAGE_CONTROL": 0, "TORQUE_CONTROL": 1, "VELOCITY_CONTROL": 2, "POSITION_CONTROL": 3}
 INPUT_MODES = {"INACTIVE": 0, "PASSTHROUGH": 1}
 
@@ -83,8 +93,19 @@ def test_odrive_ids_are_node_shifted_by_5_or_cmd(odrive_db) -> None:
 
 
 def test_odrive_payloads_are_little_endian_float32_where_odrive_uses_floats(odrive_db) -> None:
-    floats = {"Pos_Estimate", "Vel_Estimate", "Input_Torque", "Velocity_Limit", "Current_Limit", "Iq_Setpoint",
-              "Iq_Measured", "Bus_Voltage", "Bus_Current", "Torque_Target", "Torque_Estimate"}
+    floats = {
+        "Pos_Estimate",
+        "Vel_Estimate",
+        "Input_Torque",
+        "Velocity_Limit",
+        "Current_Limit",
+        "Iq_Setpoint",
+        "Iq_Measured",
+        "Bus_Voltage",
+        "Bus_Current",
+        "Torque_Target",
+        "Torque_Estimate",
+    }
     seen = set()
     for m in odrive_db.messages:
         for s in m.signals:
@@ -96,7 +117,12 @@ def test_odrive_payloads_are_little_endian_float32_where_odrive_uses_floats(odri
     assert seen == floats
     heartbeat = odrive_db.get_message_by_name("Axis8_Heartbeat")
     layout = {s.name: (s.start, s.length) for s in heartbeat.signals}
-    assert layout == {"Axis_Error": (0, 32), "Axis_State": (32, 8), "Procedure_Result": (40, 8), "Trajectory_Done_Flag": (48, 1)}
+    assert layout == {
+        "Axis_Error": (0, 32),
+        "Axis_State": (32, 8),
+        "Procedure_Result": (40, 8),
+        "Trajectory_Done_Flag": (48, 1),
+    }
     units = {s.name: s.unit for m in odrive_db.messages for s in m.signals if s.unit}
     assert units["Pos_Estimate"] == "rev" and units["Vel_Estimate"] == "rev/s" and units["Input_Torque"] == "Nm"
     assert units["Current_Limit"] == "A" and units["Bus_Voltage"] == "V"
@@ -113,7 +139,11 @@ def test_odrive_value_tables(odrive_db) -> None:
         assert AXIS_STATES.items() <= table(f"Axis{node_id}_Set_Axis_State", "Axis_Requested_State").items()
         assert CONTROL_MODES.items() <= table(f"Axis{node_id}_Set_Controller_Mode", "Control_Mode").items()
         assert INPUT_MODES.items() <= table(f"Axis{node_id}_Set_Controller_Mode", "Input_Mode").items()
-        for message, signal in (("Heartbeat", "Axis_Error"), ("Get_Error", "Active_Errors"), ("Get_Error", "Disarm_Reason")):
+        for message, signal in (
+            ("Heartbeat", "Axis_Error"),
+            ("Get_Error", "Active_Errors"),
+            ("Get_Error", "Disarm_Reason"),
+        ):
             assert ODRIVE_ERRORS.items() <= table(f"Axis{node_id}_{message}", signal).items()
 
 
@@ -151,7 +181,9 @@ def test_rig_database_indexes_both_files_and_rejects_clashes(odrive_db, xsens_db
 
 def test_cantools_dump_shows_every_file(tmp_path) -> None:
     for f in sorted(DBC_DIR.glob("*.dbc")):
-        out = subprocess.run([sys.executable, "-m", "cantools", "dump", str(f)], capture_output=True, text=True, check=True)
+        out = subprocess.run(
+            [sys.executable, "-m", "cantools", "dump", str(f)], capture_output=True, text=True, check=True
+        )
         db = cantools.database.load_file(f)
         for m in db.messages:
             assert f"Name:           {m.name}" in out.stdout
@@ -173,7 +205,8 @@ def _random_values(message, rng: random.Random) -> dict[str, float]:
 
 def _same(a: dict, b: dict) -> bool:
     return a.keys() == b.keys() and all(
-        (isinstance(a[k], float) and math.isnan(a[k]) and math.isnan(b[k])) or (a[k] == b[k] and type(a[k]) is type(b[k]))
+        (isinstance(a[k], float) and math.isnan(a[k]) and math.isnan(b[k]))
+        or (a[k] == b[k] and type(a[k]) is type(b[k]))
         for k in a
     )
 
@@ -198,14 +231,15 @@ def test_fast_codec_saturates_instead_of_wrapping() -> None:
     decoded = codec.decode(codec.encode({"GyrX": 1000.0, "GyrY": -1000.0, "GyrZ": 0.0}))
     assert decoded["GyrX"] == 32767 * 2**-9 and decoded["GyrY"] == -32768 * 2**-9
     heartbeat = db.codec("Axis8_Heartbeat")
-    assert heartbeat.decode(heartbeat.encode({"Axis_Error": -5, "Axis_State": 300, "Procedure_Result": 0, "Trajectory_Done_Flag": 7})) == {
-        "Axis_Error": 0, "Axis_State": 255, "Procedure_Result": 0, "Trajectory_Done_Flag": 1}
+    assert heartbeat.decode(
+        heartbeat.encode({"Axis_Error": -5, "Axis_State": 300, "Procedure_Result": 0, "Trajectory_Done_Flag": 7})
+    ) == {"Axis_Error": 0, "Axis_State": 255, "Procedure_Result": 0, "Trajectory_Done_Flag": 1}
 
 
 def test_fast_codec_refuses_layouts_it_cannot_compile(tmp_path) -> None:
     dbc = (DBC_DIR / "xsens_mti.dbc").read_text().replace("SG_ GyrY : 23|16@0-", "SG_ GyrY : 19|12@0-")
     (tmp_path / "odd.dbc").write_text(dbc)
-    with pytest.raises(NotImplementedError, match="RateOfTurn.GyrY"):
+    with pytest.raises(NotImplementedError, match="RateOfTurn.GyrY"):  # noqa: RUF043 - a regular expression on purpose
         load_database(tmp_path)
 
 

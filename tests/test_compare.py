@@ -55,7 +55,9 @@ def test_a_law_that_cannot_start_is_a_row_not_a_crash(tmp_path: Path) -> None:
     bad.write_text(source.replace('name = "dao-2019"', 'name = "bad-dao"'))
     (score,) = compare([str(bad)], ["dao"], tmp_path / "cmp", duration=0.1)
     assert score.status == "error" and "gamma" in (score.error or "")
-    row = next(line for line in (tmp_path / "cmp" / "compare.md").read_text().splitlines() if line.startswith("| bad-dao"))
+    row = next(
+        line for line in (tmp_path / "cmp" / "compare.md").read_text().splitlines() if line.startswith("| bad-dao")
+    )
     assert "error" in row and (tmp_path / "cmp" / "runs" / "bad-dao--dao" / "error.txt").is_file()
 
 
@@ -77,7 +79,9 @@ def test_settling_time() -> None:
 def test_cli_registration() -> None:
     p = argparse.ArgumentParser()
     register(p.add_subparsers(dest="command"))
-    args = p.parse_args(["compare", "--scenarios", "default", "--controllers", "pid", "lqr", "--duration", "3", "--out", "x"])
+    args = p.parse_args(
+        ["compare", "--scenarios", "default", "--controllers", "pid", "lqr", "--duration", "3", "--out", "x"]
+    )
     assert (args.scenarios, args.controllers, args.duration, args.out) == (["default"], ["pid", "lqr"], 3.0, Path("x"))
     with pytest.raises(SystemExit):
         p.parse_args(["compare", "--controllers", "nonesuch"])
@@ -102,8 +106,11 @@ def heartbeat_states(folder: Path) -> set[int]:
     """Every Axis_State the drives' heartbeats carried, decoded with cantools from the bus log."""
     db = cantools.database.load_file(DBC_DIR / "odrive_cansimple.dbc")
     heartbeats = {m.frame_id: m for m in db.messages if m.name.endswith("_Heartbeat")}
-    return {heartbeats[msg.arbitration_id].decode(msg.data, decode_choices=False)["Axis_State"]
-            for msg in can.BLFReader(str(folder / "bus.blf")) if msg.arbitration_id in heartbeats}  # fmt: skip
+    return {
+        heartbeats[msg.arbitration_id].decode(msg.data, decode_choices=False)["Axis_State"]
+        for msg in can.BLFReader(str(folder / "bus.blf"))
+        if msg.arbitration_id in heartbeats
+    }
 
 
 def test_a_controller_that_never_armed_the_drives_never_stayed_up(armed_and_not: tuple[Score, Score]) -> None:
@@ -149,8 +156,12 @@ def test_zeros_are_marked_on_the_axis_not_drawn_as_tiny_bars(armed_and_not: tupl
     x_armed, x_unarmed = -0.2, 0.2  # the two controllers' places around the one scenario
     assert unarmed.figures["velocity_rms"] is None and armed.figures["velocity_rms"] > 0
     assert abs(armed.figures["heading_rms"]) < 1e-12, "the default scenario does not turn before 20 s"
-    expected = {"effort": {x_unarmed: "0"}, "torque_peak": {x_unarmed: "0"}, "velocity_rms": {x_unarmed: "n/a"},
-                "heading_rms": {x_armed: "0", x_unarmed: "n/a"}}  # fmt: skip
+    expected = {
+        "effort": {x_unarmed: "0"},
+        "torque_peak": {x_unarmed: "0"},
+        "velocity_rms": {x_unarmed: "n/a"},
+        "heading_rms": {x_armed: "0", x_unarmed: "n/a"},
+    }
     for key, marks in expected.items():
         ax = _panel(fig, key)
         bars = {round(b.get_x() + b.get_width() / 2, 6): b.get_height() for b in ax.patches}
@@ -161,3 +172,24 @@ def test_zeros_are_marked_on_the_axis_not_drawn_as_tiny_bars(armed_and_not: tupl
             assert ax.get_yscale() == "log"
             assert bars == {x_armed: pytest.approx(armed.figures[key])}, "one bar, the armed run's: none for 0 or n/a"
             assert 0 < ax.get_ylim()[0] < armed.figures[key], "the axis starts under the bar, not at a made-up 1e-6"
+
+
+def test_on_dask_the_rows_are_the_campaign_engines_tasks_and_the_table_is_the_same(tmp_path: Path) -> None:
+    """`wiprig compare --workers N` (or --scheduler) runs each row as a Dask task through the
+    campaign engine's runner; the table is the in-process one, cell for cell."""
+    from distributed import get_task_stream
+
+    from rig.campaign import runner
+
+    compare(["dao-2019"], ["lqr", "dao"], tmp_path / "here", duration=1.0)
+    with runner(workers=2) as run_map, get_task_stream() as stream:
+        scores = compare(["dao-2019"], ["lqr", "dao"], tmp_path / "dask", duration=1.0, run_map=run_map)
+    assert [s.controller for s in scores] == ["lqr", "dao"], "in the table's order, whatever order they finished in"
+    assert sorted(str(task["key"]).split("-")[0] for task in stream.data) == ["run_job", "run_job"]
+    assert (tmp_path / "dask" / "compare.md").read_text() == (tmp_path / "here" / "compare.md").read_text()
+    p = argparse.ArgumentParser()
+    register(p.add_subparsers(dest="command"))
+    assert (p.parse_args(["compare"]).workers, p.parse_args(["compare"]).scheduler) == (None, None), "this process"
+    assert p.parse_args(["compare", "--workers", "2"]).workers == 2
+    with pytest.raises(SystemExit):
+        p.parse_args(["compare", "--workers", "2", "--scheduler", "tcp://127.0.0.1:8786"])

@@ -23,9 +23,15 @@ def test_cross_check_folder_is_valid_and_its_references_agree(plant_fmu2, tmp_pa
         ref = refs[kind] = read_csv(folder / f"{name}_ref.csv")
         # a meaningful reference: the robot turns, then falls within the run and lies still
         assert abs(ref["theta"][-1]) > 0.05 and ref["fallen"][-1] and not ref["fallen"][0]
-        again = simulate_fmu(str(folder / f"{name}.fmu"), fmi_type=kind, stop_time=STOP_TIME,
-                             output_interval=1e-3, relative_tolerance=1e-6,
-                             input=read_csv(folder / f"{name}_in.csv"), output=["alpha", "x"])  # fmt: skip
+        again = simulate_fmu(
+            str(folder / f"{name}.fmu"),
+            fmi_type=kind,
+            stop_time=STOP_TIME,
+            output_interval=1e-3,
+            relative_tolerance=1e-6,
+            input=read_csv(folder / f"{name}_in.csv"),
+            output=["alpha", "x"],
+        )
         np.testing.assert_allclose(again["alpha"], ref["alpha"], atol=1e-9)
     # what the cross-check itself asks of an importer: the ME result inside the CS reference's band
     assert validate_result(refs["ModelExchange"], refs["CoSimulation"], 0.0, STOP_TIME) is None

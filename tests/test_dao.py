@@ -30,10 +30,20 @@ from rig.plant.fmu import Plant
 
 # Table III (readings): J_theta = 1.5 is the whole yaw inertia, so the chassis gets what the wheels leave
 DAO = {
-    "m_body": 1.5, "l_com": 1.2, "I_body_pitch": 0.0, "I_body_roll": 0.0, "I_body_yaw": 0.0,
-    "m_chassis": 5.0, "I_chassis_yaw": 1.5 - 2 * (1.0 + 1.5 / 0.25**2) * 0.075**2, "m_wheel": 1.0,
-    "I_wheel": 1.5, "I_wheel_diam": 0.0, "r_wheel": 0.25, "track": 0.15, "g": 9.8,
-}  # fmt: skip
+    "m_body": 1.5,
+    "l_com": 1.2,
+    "I_body_pitch": 0.0,
+    "I_body_roll": 0.0,
+    "I_body_yaw": 0.0,
+    "m_chassis": 5.0,
+    "I_chassis_yaw": 1.5 - 2 * (1.0 + 1.5 / 0.25**2) * 0.075**2,
+    "m_wheel": 1.0,
+    "I_wheel": 1.5,
+    "I_wheel_diam": 0.0,
+    "r_wheel": 0.25,
+    "track": 0.15,
+    "g": 9.8,
+}
 # Table IV: heading 0.5 rad, x 1.5 m from its reference, tilt 0.8 rad, tilt rate 0.2 rad/s
 INITIAL = {"theta_0": 0.5, "alpha_0": 0.8, "alpha_dot_0": 0.2}
 REF = Reference(s=-1.5)  # s starts at 0: the reference is 1.5 m behind the start
@@ -65,8 +75,16 @@ def closed_loop(law: Dao, plant_params: dict, t_end: float) -> dict[str, np.ndar
                 break
         has_fallen = bool(plant.bool_values()[fallen])
     a = np.array(rows)
-    return {"t": a[:, 0], "s": a[:, 1], "alpha": a[:, 3], "theta": a[:, 5], "tau": a[:, 7:9],
-            "phase": a[:, 9], "u": a[:, 10], "fallen": has_fallen}  # fmt: skip
+    return {
+        "t": a[:, 0],
+        "s": a[:, 1],
+        "alpha": a[:, 3],
+        "theta": a[:, 5],
+        "tau": a[:, 7:9],
+        "phase": a[:, 9],
+        "u": a[:, 10],
+        "fallen": has_fallen,
+    }
 
 
 def settles(run: dict, t_tilt: float, t_heading: float = 5.0, t_pos: float = 10.0) -> None:
@@ -84,7 +102,7 @@ def test_model_quantities_by_hand():
     m = Model.from_params({**DAO, "reaction_torque": False})
     assert m.m11 == pytest.approx(1.5 + 5 + 2 * 1 + 2 * 1.5 / 0.0625)  # 56.5
     assert m.J_a == pytest.approx(1.5 * 1.44) and m.l_e == pytest.approx(1.2)
-    assert m.J0 == pytest.approx(1.5)
+    assert pytest.approx(1.5) == m.J0
     assert m.yaw_inertia(0.8) == pytest.approx(1.5 + 2.16 * math.sin(0.8) ** 2)
 
 
@@ -130,8 +148,11 @@ def test_lean_per_acceleration_by_hand():
     """Why the physical robot settles its tilt slower: (m l + k R m11) / (m g l) rad per m/s^2.
     k = 0: 1/g = 0.102; k = 1: (1.8 + 0.25 * 56.5) / 17.64 = 0.9028, and a 20 % lighter pendulum
     needs (1.44 + 0.25 * 56.2) / 14.112 = 1.0977 (+22 %), where the paper's model needs the same 1/g."""
-    lean = {(k, m): Model.from_params({**DAO, "reaction_torque": k, "m_body": m}).lean_per_acceleration()
-            for k in (False, True) for m in (1.2, 1.5)}  # fmt: skip
+    lean = {
+        (k, m): Model.from_params({**DAO, "reaction_torque": k, "m_body": m}).lean_per_acceleration()
+        for k in (False, True)
+        for m in (1.2, 1.5)
+    }
     assert lean[False, 1.5] == pytest.approx(1 / 9.8) and lean[False, 1.2] == pytest.approx(1 / 9.8)
     assert lean[True, 1.5] == pytest.approx(0.902778, rel=1e-5) and lean[True, 1.2] == pytest.approx(1.097647, rel=1e-5)
 
@@ -187,7 +208,7 @@ def test_riccati_solutions_satisfy_the_inequality_and_stabilise(robot, reaction)
 def test_gamma_at_or_below_one_is_refused_for_the_heading():
     """d enters (16) exactly as u1 does, so no feedback gets its L2 gain to 1 or below."""
     law = Dao({**DAO, "reaction_torque": False})
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError):  # noqa: PT011 - any refusal of the bad value
         hinf_riccati(law.A, law.B1, law.B2, law.H, 1.0)
 
 
@@ -202,10 +223,14 @@ def test_table_v_gains_are_feasible_points_of_the_same_inequalities():
     assert np.max(np.linalg.eigvalsh(riccati_residual(law.A, law.B1, law.B2, law.H, 1.5, P1))) < 0
     # u3 = -[98.49 31.99 3.44 10.65] [a, a', x_e, x_e'] in the paper's signs is u_bar = -K_xi xi with
     # K_xi = -[...] in ours; P2 below (an SDP solver's point, rounded) certifies it
-    P2 = np.array([
-        [1732.237, 384.991, 109.697, 222.336], [384.991, 188.718, 41.271, 125.275],
-        [109.697, 41.271, 36.373, 30.953], [222.336, 125.275, 30.953, 93.746],
-    ])  # fmt: skip
+    P2 = np.array(
+        [
+            [1732.237, 384.991, 109.697, 222.336],
+            [384.991, 188.718, 41.271, 125.275],
+            [109.697, 41.271, 36.373, 30.953],
+            [222.336, 125.275, 30.953, 93.746],
+        ]
+    )
     assert (law.G.T @ P2).ravel() == pytest.approx([-98.49, -31.99, -3.44, -10.65], abs=2e-3)
     assert np.min(np.linalg.eigvalsh(P2)) > 0
     assert np.max(np.linalg.eigvalsh(riccati_residual(law.F, law.G, law.K, law.C, 100.0, P2))) < 0
@@ -304,9 +329,13 @@ def test_bang_bang_rests_and_is_c2():
     acc = bang_bang(np.zeros(3), (0.5, -0.5), (1.0, 1.0), 0.5)
     assert acc.x[-1] == pytest.approx(4.0)
     assert rest_state(acc, 0.0, 0.0) == pytest.approx((85 / 56, 0.0), abs=1e-12)
-    assert rest_state(bang_bang(np.zeros(3), (0.5, -0.5), (1.5, 1.0), 0.5), 0.0, 0.0)[1] == pytest.approx(0.25)  # p (t_a - t_b)
+    assert rest_state(bang_bang(np.zeros(3), (0.5, -0.5), (1.5, 1.0), 0.5), 0.0, 0.0)[1] == pytest.approx(
+        0.25
+    )  # p (t_a - t_b)
     for t in acc.x[1:-1]:  # value, rate and rate of rate agree on both sides of every joint
-        assert [float(acc(t - 1e-9, k)) for k in range(3)] == pytest.approx([float(acc(t + 1e-9, k)) for k in range(3)], abs=1e-6)
+        assert [float(acc(t - 1e-9, k)) for k in range(3)] == pytest.approx(
+            [float(acc(t + 1e-9, k)) for k in range(3)], abs=1e-6
+        )
 
 
 def test_lean_plan_from_rest_by_hand():
@@ -315,7 +344,7 @@ def test_lean_plan_from_rest_by_hand():
     h = 1 and T = 4 s, leaning -0.451389 rad toward the goal."""
     lean = PHYSICAL.lean_per_acceleration()
     plan = LeanPlan.from_state(np.array([0.0, 0.0, 85 / 56, 0.0]), 0.0, PHYSICAL, 0.5 * lean, 0.5)
-    assert plan is not None and plan.T == pytest.approx(4.0, abs=1e-9) and plan.peak == pytest.approx(-0.5)
+    assert plan is not None and pytest.approx(4.0, abs=1e-9) == plan.T and plan.peak == pytest.approx(-0.5)
     xi_d, _ = plan.at(1.0)  # on the first plateau
     assert xi_d[0] == pytest.approx(-0.451389, rel=1e-5) and xi_d[1] == pytest.approx(0.0, abs=1e-12)
     assert plan.at(0.0)[0] == pytest.approx([0.0, 0.0, 85 / 56, 0.0], abs=1e-12)
@@ -346,7 +375,9 @@ def test_lean_plan_from_the_switch_is_bounded_starts_on_the_state_and_follows_th
 def test_lean_plan_feeds_the_nonlinear_lean_forward_by_hand():
     """Paper's model (k = 0): on a plateau (alpha_d' = alpha_d'' = 0) (30) gives x'' = g tan(alpha_d):
     9.8 tan(-0.3) = 9.8 * -0.309336 = -3.031495 m/s^2, where the linear lean per acceleration says -0.3 g = -2.94."""
-    plan = LeanPlan.from_state(np.array([0.0, 0.0, 10.0, 0.0]), 0.0, Model.from_params({**DAO, "reaction_torque": False}), 0.3, 0.5)
+    plan = LeanPlan.from_state(
+        np.array([0.0, 0.0, 10.0, 0.0]), 0.0, Model.from_params({**DAO, "reaction_torque": False}), 0.3, 0.5
+    )
     assert plan is not None
     xi_d, u_d = plan.at(0.5 * (plan.acc.x[1] + plan.acc.x[2]))
     assert xi_d[0] == pytest.approx(-0.3) and u_d == pytest.approx(-3.031495, rel=1e-6)
@@ -360,7 +391,11 @@ def test_the_law_plans_at_the_switch_and_not_when_the_goal_is_too_close():
     law.control(x, REF)
     i = law.internals()
     assert i["phase"] == 2.0 and i["u"] == pytest.approx(i["u_lyap"]) and i["u_bar"] == pytest.approx(i["u_lyap"])
-    assert i["x_e"] == pytest.approx(0.0, abs=1e-12) and i["alpha_d"] == pytest.approx(0.163) and math.isfinite(i["plan_T"])
+    assert (
+        i["x_e"] == pytest.approx(0.0, abs=1e-12)
+        and i["alpha_d"] == pytest.approx(0.163)
+        and math.isfinite(i["plan_T"])
+    )
     assert LeanPlan.from_state(np.array([0.0, 0.0, 0.001, 0.0]), 0.0, PHYSICAL, 0.6, 0.5) is None
     near = Dao({**DAO, "reaction_torque": True}, PERIOD, plan=True)
     near.control(np.array([-1.5 + 0.001, 0.0, 0.0, 0.0, 0.0, 0.0]), REF)
@@ -384,7 +419,7 @@ def pitch_row_samples(m: float, J_a: float, k: float, h: float = 0.005, t_end: f
         return -(m * l * math.cos(a) * xdd + J_a * add - m * g * l * math.sin(a)) / k if k else 0.0
 
     v, fine = 1.0 if k else 0.0, 50
-    for n in range(int(round(t_end / h)) + 1):
+    for n in range(round(t_end / h) + 1):
         t = n * h
         yield 0.3 * math.sin(3 * t), 0.9 * math.cos(3 * t), v, 0.0, ts_at(t - 0.5 * h), h
         if not k:  # v(t + h): trapezoid over fine substeps

@@ -75,10 +75,18 @@ def test_crc8_check_values_of_the_crc_catalogue():
     assert crc8(CHECK, 0x2F, 0xFF, 0xFF) == 0xDF  # CRC-8/AUTOSAR (8H2F)
 
 
-@pytest.mark.parametrize("data, crc", [
-    ("00000000", 0x59), ("F20183", 0x37), ("0FAA0055", 0x79), ("00FF5511", 0xB8),
-    ("332255AABBCCDDEEFF", 0xCB), ("926B55", 0x8C), ("FFFFFFFF", 0x74),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "data, crc",
+    [
+        ("00000000", 0x59),
+        ("F20183", 0x37),
+        ("0FAA0055", 0x79),
+        ("00FF5511", 0xB8),
+        ("332255AABBCCDDEEFF", 0xCB),
+        ("926B55", 0x8C),
+        ("FFFFFFFF", 0x74),
+    ],
+)
 def test_sae_j1850_against_the_autosar_crc_library_examples(data, crc):
     assert SAE_J1850(bytes.fromhex(data)) == crc
 
@@ -93,18 +101,36 @@ def test_the_comma_body_crc_is_its_firmwares():
 
 def test_the_mm7_crc_is_its_emulators():
     for k in range(64):
-        payload = protect(MM7, {"YAW_RATE": k - 30.0, "CLU_STAT": 0, "YAW_RATE_STAT": 0, "TEMP_RATE_Z": k,
-                                "AY": 0.5 * k - 10.0, "AY_STAT": 0}, k)  # fmt: skip
+        payload = protect(
+            MM7,
+            {
+                "YAW_RATE": k - 30.0,
+                "CLU_STAT": 0,
+                "YAW_RATE_STAT": 0,
+                "TEMP_RATE_Z": k,
+                "AY": 0.5 * k - 10.0,
+                "AY_STAT": 0,
+            },
+            k,
+        )
         assert payload[7] == mm7_emulator_crc(payload)
         assert payload[6] & 0x0F == k % 16  # MSG_CNT in the low nibble of byte 6
 
 
 def test_profiles_come_from_the_protected_dbcs_only():
     assert set(PROFILES) == {"MM7_TX1", "MM7_TX2", "MM7_TX3", "TORQUE_CMD"}
-    assert (BODY.codec.frame_id, BODY.crc_byte, BODY.counter_modulo, BODY.max_delta_counter, BODY.timeout) == (0x250, 5, 16, 1, 0.1)
+    assert (BODY.codec.frame_id, BODY.crc_byte, BODY.counter_modulo, BODY.max_delta_counter, BODY.timeout) == (
+        0x250,
+        5,
+        16,
+        1,
+        0.1,
+    )
     assert [PROFILES[n].codec.frame_id for n in ("MM7_TX1", "MM7_TX2", "MM7_TX3")] == [0x174, 0x178, 0x17C]
     assert MM7.crc == SAE_J1850 and BODY.crc == COMMA_BODY
-    assert not {0x174, 0x178, 0x17C, 0x250} & {m.frame_id for m in rig_database().messages}  # the default set is unchanged
+    assert not {0x174, 0x178, 0x17C, 0x250} & {
+        m.frame_id for m in rig_database().messages
+    }  # the default set is unchanged
     for f in protected_dir().glob("*.dbc"):
         cantools.database.load_file(f, strict=True)
     assert len(protected_database().messages) == len(rig_database().messages) + 4
@@ -181,11 +207,14 @@ def sent_counters(sender: ProtectedSender, n: int) -> list[int]:
     return [sender.payload({"TORQUE_L": 1, "TORQUE_R": 1})[4] & 0x0F for _ in range(n)]
 
 
-@pytest.mark.parametrize("mode, value, expected", [
-    ("value", 9, [0, 1, 9, 9, 4, 5]),
-    ("freeze", 0, [0, 1, 1, 1, 4, 5]),
-    ("offset", 5, [0, 1, 7, 8, 4, 5]),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "mode, value, expected",
+    [
+        ("value", 9, [0, 1, 9, 9, 4, 5]),
+        ("freeze", 0, [0, 1, 1, 1, 4, 5]),
+        ("offset", 5, [0, 1, 7, 8, 4, 5]),
+    ],
+)
 def test_counter_disturbances(mode, value, expected):
     s = ProtectedSender(BODY)
     got = sent_counters(s, 2)
@@ -225,8 +254,16 @@ def test_the_receiver_accepts_what_the_body_firmware_accepts():
     """Differential: a port of the body's receive code (commaai/body board/comms.h) and an
     E2EReceiver set like it (MaxDeltaCounter 1, no sync frames) under a mix of disturbances."""
     sender, receiver = ProtectedSender(BODY, seed=5), E2EReceiver(BODY)
-    modes = [("counter", "value", 3), ("counter", "freeze", 0), ("counter", "random", 0), ("counter", "offset", 2),
-             ("crc", "value", 0), ("crc", "freeze", 0), ("crc", "random", 0), ("crc", "offset", 1)]  # fmt: skip
+    modes = [
+        ("counter", "value", 3),
+        ("counter", "freeze", 0),
+        ("counter", "random", 0),
+        ("counter", "offset", 2),
+        ("crc", "value", 0),
+        ("crc", "freeze", 0),
+        ("crc", "random", 0),
+        ("crc", "offset", 1),
+    ]
     current_idx = None
     for k in range(800):
         if k % 10 == 5:
@@ -254,4 +291,6 @@ def test_protected_frames_over_a_real_bus():
         got = [receiver.check(msg.data, 0.01 * k) for k in range(20) if (msg := rx.recv(timeout=1.0)) is not None]
     assert [g.status for g in got].count(E2EStatus.ERROR) == 1 and got[10].status is E2EStatus.ERROR
     assert got[11].status is E2EStatus.OK_SOME_LOST  # MM7 profile: MaxDeltaCounter 2, one frame lost
-    assert got[12].values["PITCH_RATE"] == pytest.approx(12.5, abs=0.005) and got[12].values["AZ"] == pytest.approx(9.81, abs=0.00125)
+    assert got[12].values["PITCH_RATE"] == pytest.approx(12.5, abs=0.005) and got[12].values["AZ"] == pytest.approx(
+        9.81, abs=0.00125
+    )

@@ -20,16 +20,18 @@ from test_rig_telemetry import collect, plain_session
 
 from rig.faults import format_fault
 from rig.faults.bus import CAN_ERR_BUSOFF, CAN_ERR_CRTL, CAN_ERR_PROT, CAN_ERR_RESTARTED
-from rig.tools.fault_matrix import fault_set
 from rig.loop.run import RunResult, run_scenario
 from rig.scenario import Scenario, load_scenario, with_faults
 from rig.telemetry import TelemetryConfig
+from rig.tools.fault_matrix import fault_set
 
 IDLE, CLOSED_LOOP = 1, 8
 BASE_PORT = 27547  # away from the other telemetry tests' ports
 
 
-def run(tmp_path: Path, name: str, overrides: list[str], faults: list[str] = (), scenario: str = "default") -> RunResult:
+def run(
+    tmp_path: Path, name: str, overrides: list[str], faults: list[str] = (), scenario: str = "default"
+) -> RunResult:
     s = with_faults(load_scenario(scenario, ["rig.telemetry=false", *overrides]), list(faults))
     result = run_scenario(s, out=tmp_path / name, report=False)
     assert result.completed, result.summary
@@ -95,7 +97,7 @@ def test_a_300_ms_bus_off_trips_both_watchdogs_and_the_controller_re_arms(tmp_pa
     IDLE shows as the wheels' zero torque and the drives' watchdog events. About 0.2 s without
     torque tips the body a little further; the robot does not fall."""
     r = run(tmp_path, "bus_off", ["rig.duration=6"], ["bus_off:t=3+0.3"])
-    db, frames = decode_log(r.folder)
+    _db, frames = decode_log(r.folder)
     in_window = [(t, name) for t, name, _ in frames if 3.0 < t < 3.3]
     assert in_window == [], f"frames in the bus-off: {in_window[:5]}"
     errors = [(m.timestamp, m.arbitration_id) for m in can.BLFReader(str(r.folder / "bus.blf")) if m.is_error_frame]
@@ -132,9 +134,13 @@ def test_a_300_ms_bus_off_trips_both_watchdogs_and_the_controller_re_arms(tmp_pa
 # -- c. ice in a turn, and the friction-aware governor --------------------------------------------
 
 ICE_TURN = [
-    "rig.duration=6", "disturbance=[]", "controller.name='li-zhang'", "plant.v_0=1.5", "reference.v=1.5",
+    "rig.duration=6",
+    "disturbance=[]",
+    "controller.name='li-zhang'",
+    "plant.v_0=1.5",
+    "reference.v=1.5",
     "reference.steps=[{t = 1.0, omega = 1.0}, {t = 3.0, omega = 0.0}]",
-]  # fmt: skip
+]
 LI_ZHANG_200HZ = "Kp = [200.0, 30.0], Lambda1 = [5.0, 1.0], boundary_layer = 0.2"
 
 
@@ -145,8 +151,12 @@ def test_ice_in_a_turn_slips_and_the_friction_governor_prevents_it(tmp_path, pla
     The governor, set for the ice (mu 0.1), holds the commanded turn rate within 0.8 of that cone."""
     ice = "ice:mu_static=0.1:mu_kinetic=0.08:t=1.5-4"
     free = run(tmp_path, "free", [*ICE_TURN, f"controller.params={{{LI_ZHANG_200HZ}}}"], [ice])
-    governed = run(tmp_path, "governed", [*ICE_TURN, f"controller.params={{{LI_ZHANG_200HZ}, "
-                                                    "friction_governor = {mu = 0.1, margin = 0.8}}"], [ice])  # fmt: skip
+    governed = run(
+        tmp_path,
+        "governed",
+        [*ICE_TURN, (f"controller.params={{{LI_ZHANG_200HZ}, friction_governor = {{mu = 0.1, margin = 0.8}}}}")],
+        [ice],
+    )
     p_free, p_gov = read_plant(free.folder), read_plant(governed.folder)
     t = p_free["time"]
     dt = np.diff(t, prepend=0.0)
@@ -192,6 +202,7 @@ class MarkerReader(can.BLFReader):
             pos += obj_size
 
 
+@pytest.mark.xdist_group("zenoh")  # a real-time Zenoh subscriber process: with the other Zenoh tests
 def test_every_standard_fault_is_in_summary_events_telemetry_and_the_bus_log(tmp_path, plant_fmu2):
     """All 27 standard faults in one 6 s LQR run (they start at 3 s; whether the robot stays up
     does not matter here), telemetry on a loopback peer seen by a plain Zenoh subscriber."""
@@ -202,36 +213,67 @@ def test_every_standard_fault_is_in_summary_events_telemetry_and_the_bus_log(tmp
     port = BASE_PORT
     with plain_session(listen=[f"tcp/127.0.0.1:{port}"]) as sub:
         samples = collect(sub, "faults1")
-        r = run_scenario(s, out=tmp_path / "all", report=False, rig_id="faults1",
-                         telemetry=TelemetryConfig(listen=[f"tcp/127.0.0.1:{port + 1}"], connect=[f"tcp/127.0.0.1:{port}"]))  # fmt: skip
+        r = run_scenario(
+            s,
+            out=tmp_path / "all",
+            report=False,
+            rig_id="faults1",
+            telemetry=TelemetryConfig(listen=[f"tcp/127.0.0.1:{port + 1}"], connect=[f"tcp/127.0.0.1:{port}"]),
+        )
         assert r.completed, r.summary
         time.sleep(0.5)
     telemetry = [(p["t"], p["source"], p["name"], p["details"]) for k, p in samples if k.endswith("/events")]
     logged = [(e["time"], e["source"], e["name"], e["details"]) for e in events(r)]
     markers = list(MarkerReader(str(r.folder / "bus.blf")))
     assert sorted(telemetry, key=str) == sorted(logged, key=str), "nothing lost over Zenoh, bursts included"
-    summary = {entry["fault"]: entry for entry in json.loads((r.folder / "summary.json").read_text())["faults"]["injected"]}
+    summary = {
+        entry["fault"]: entry for entry in json.loads((r.folder / "summary.json").read_text())["faults"]["injected"]
+    }
     assert list(summary) == [format_fault(f) for f in faults]
     for f in faults:
         label = format_fault(f)
-        expected = [(f.t_start, "fault_start")] if f.end == f.t_start else [(f.t_start, "fault_start"), (min(f.end, 6.0), "fault_end")]
-        sources = {"bus"} if f.kind in ("babble", "bus_off", "interface_down") or hasattr(f, "message") else \
-            {"ODrive_L", "ODrive_R"} if getattr(f, "drive", None) == "both" else {f"ODrive_{f.drive}"} if hasattr(f, "drive") \
-            else {"MTi"} if f.kind.startswith("imu_") else {"plant"}  # fmt: skip
+        expected = (
+            [(f.t_start, "fault_start")]
+            if f.end == f.t_start
+            else [(f.t_start, "fault_start"), (min(f.end, 6.0), "fault_end")]
+        )
+        sources = (
+            {"bus"}
+            if f.kind in ("babble", "bus_off", "interface_down") or hasattr(f, "message")
+            else {"ODrive_L", "ODrive_R"}
+            if getattr(f, "drive", None) == "both"
+            else {f"ODrive_{f.drive}"}
+            if hasattr(f, "drive")
+            else {"MTi"}
+            if f.kind.startswith("imu_")
+            else {"plant"}
+        )
         for t, name in expected:
             want = {(source, name) for source in sources}
             for where, seen in (("events.jsonl", logged), ("telemetry", telemetry)):
-                got = {(e[1], e[2]) for e in seen if e[3].get("fault") == label and e[2] == name and e[0] == pytest.approx(t)}
+                got = {
+                    (e[1], e[2])
+                    for e in seen
+                    if e[3].get("fault") == label and e[2] == name and e[0] == pytest.approx(t)
+                }
                 assert got == want, (where, label, name)
-            got = {(e["source"], e["name"]) for e in summary[label]["events"] if e["name"] == name and e["time"] == pytest.approx(t)}
+            got = {
+                (e["source"], e["name"])
+                for e in summary[label]["events"]
+                if e["name"] == name and e["time"] == pytest.approx(t)
+            }
             assert got == want, ("summary.json", label, name)
-            texts = [text for ts, text in markers if f"fault={label} " in text + " " and ts == pytest.approx(t, abs=1e-3)]
+            texts = [
+                text for ts, text in markers if f"fault={label} " in text + " " and ts == pytest.approx(t, abs=1e-3)
+            ]
             assert {tuple(text.split(" ")[:2]) for text in texts} >= want, ("bus.blf", label, name, texts)
     bus_off = format_fault(next(f for f in faults if f.kind == "bus_off"))
     status = [e[3]["status"] for e in telemetry if e[2] == "can_status" and e[3]["fault"] == bus_off]
     assert status == ["ERROR_PASSIVE", "BUS_OFF", "ERROR_ACTIVE"]
     assert [e[3]["error_code"] for e in telemetry if e[2] == "can_bus_error"] == ["BIT_ERROR"]
     errors = [m for m in can.BLFReader(str(r.folder / "bus.blf")) if m.is_error_frame]
-    assert [(round(m.timestamp, 6), m.arbitration_id & CAN_ERR_BUSOFF) for m in errors] == [(3.0, CAN_ERR_BUSOFF), (3.3, 0)], \
-        "bus-off's two error frames, and none for the interface that is down"  # fmt: skip
+    assert [(round(m.timestamp, 6), m.arbitration_id & CAN_ERR_BUSOFF) for m in errors] == [
+        (3.0, CAN_ERR_BUSOFF),
+        (3.3, 0),
+    ], "bus-off's two error frames, and none for the interface that is down"
     assert any(text.startswith("bus can_status") and "status=BUS_OFF" in text for _, text in markers)

@@ -87,7 +87,7 @@ def test_bad_input_is_named(tmp_path: Path) -> None:
     bad.write_text('[[fault]]\nkind = "drop"\npp = 0.5\n')
     with pytest.raises(FaultError, match=r"fault 0: field pp: unknown field"):
         fault_set(bad)
-    bad.write_text('seed = 3\n')
+    bad.write_text("seed = 3\n")
     with pytest.raises(FaultError, match=r"expected \[\[fault\]\] tables only, not \['seed'\]"):
         fault_set(bad)
     assert main(["fault-matrix", "--fault", "drop:pp=1", "--out", str(tmp_path / "x")]) == 2
@@ -96,9 +96,44 @@ def test_bad_input_is_named(tmp_path: Path) -> None:
 def test_cli_registration() -> None:
     p = argparse.ArgumentParser()
     register(p.add_subparsers(dest="command"))
-    args = p.parse_args(["fault-matrix", "--controllers", "pid", "dao", "--fault", "estop:t=1", "--duration", "3",
-                         "--out", "x"])  # fmt: skip
+    args = p.parse_args(
+        ["fault-matrix", "--controllers", "pid", "dao", "--fault", "estop:t=1", "--duration", "3", "--out", "x"]
+    )
     assert (args.controllers, args.fault, args.duration, args.out) == (["pid", "dao"], ["estop:t=1"], 3.0, Path("x"))
     assert p.parse_args(["fault-matrix"]).controllers == list(LAWS)
     with pytest.raises(SystemExit):
         p.parse_args(["fault-matrix", "--controllers", "nonesuch"])
+
+
+def test_on_dask_the_matrix_is_the_same(tmp_path: Path, plant_fmu2: Path) -> None:
+    """`wiprig fault-matrix --workers 2`: the baselines and the faulted runs as Dask tasks of the
+    campaign engine; the same table as in this process."""
+    from rig.campaign import runner
+
+    faults = ["watchdog:t=1.5-100", "imu_bias:alpha:value=0.002:t=1.5"]
+    here = fault_matrix("default", ["lqr"], faults, tmp_path / "here", duration=3.0)
+    with runner(workers=2) as run_map:
+        there = fault_matrix("default", ["lqr"], faults, tmp_path / "dask", duration=3.0, run_map=run_map)
+    assert (tmp_path / "dask" / "fault-matrix.md").read_text() == (tmp_path / "here" / "fault-matrix.md").read_text()
+    assert there.baselines["lqr"].figures == here.baselines["lqr"].figures, "a run on Dask is the run here"
+    assert list(there.cells) == list(here.cells), "cells in the matrix's order"
+    assert (
+        main(
+            [
+                "fault-matrix",
+                "--controllers",
+                "lqr",
+                "--fault",
+                "estop:t=1",
+                "--duration",
+                "1.5",
+                "--workers",
+                "0",
+                "--out",
+                str(tmp_path / "cli"),
+                "--quiet",
+            ]
+        )
+        == 0
+    )
+    assert "estop:t=1.0" in (tmp_path / "cli" / "fault-matrix.md").read_text()

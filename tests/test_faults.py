@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 
 from can_dbc import DBC_DIR
+from can_dbc.timing import frame_bits
 from controllers.node import ControllerNode
 from rig.devices.odrive import ODriveAxis
 from rig.devices.xsens import XsensMTi
@@ -28,7 +29,6 @@ from rig.faults.base import KINDS
 from rig.faults.bus import CAN_ERR_BUSOFF, CAN_ERR_CRTL_ACTIVE, CAN_ERR_PROT, CAN_ERR_RESTARTED
 from rig.faults.frames import Drop
 from rig.plant.fmu import Plant
-from can_dbc.timing import frame_bits
 from rig.record.metrics import Metrics
 
 DB = cantools.database.Database()
@@ -99,7 +99,12 @@ class Loop:
             for side in ("L", "R"):
                 drive = self.drives[side]
                 if msg.arbitration_id in drive._rx_ids or msg.arbitration_id in drive._tx_ids:
-                    self.send(itertools.chain.from_iterable(inj.tx(a, t) for a in inj.device_frames(drive.node, drive.on_frame(msg, t_rx), t)), t)
+                    self.send(
+                        itertools.chain.from_iterable(
+                            inj.tx(a, t) for a in inj.device_frames(drive.node, drive.on_frame(msg, t_rx), t)
+                        ),
+                        t,
+                    )
         inj.apply_device_faults(t, self.drives)
         phi = WHEEL_RATE * t
         frames = inj.device_frames("ODrive_L", self.drives["L"].update(t, phi, WHEEL_RATE), t)
@@ -174,7 +179,9 @@ def test_a_burst_drops_exactly_the_next_n_frames(reference):
 
 @pytest.mark.parametrize("keep_order", [False, True])
 def test_delay_with_jitter_shifts_timestamps_within_bounds(reference, keep_order):
-    loop = run([f"delay:Axis8_Get_Encoder_Estimates:delay=0.003:jitter=0.008:t=1-2:keep_order={str(keep_order).lower()}"])
+    loop = run(
+        [f"delay:Axis8_Get_Encoder_Estimates:delay=0.003:jitter=0.008:t=1-2:keep_order={str(keep_order).lower()}"]
+    )
     ref = by_payload(m for m in reference.frames(ENC_L) if m.timestamp < 3.0)
     got = loop.frames(ENC_L)
     assert by_payload(got).keys() == ref.keys()  # nothing lost
@@ -227,8 +234,13 @@ def test_reorder_with_any_id_releases_the_frame_after_the_next_frame():
     assert ids[k - 1] != ENC_L and times[k - 1] == pytest.approx(1.0)  # the held frame follows the next one of any ID
 
 
-@pytest.mark.parametrize("fault, bit", [("bitflip:Axis8_Get_Encoder_Estimates:count=20:t=1", None),
-                                        ("bitflip:Axis8_Get_Encoder_Estimates:bit=12:count=20:t=1", 12)])
+@pytest.mark.parametrize(
+    "fault, bit",
+    [
+        ("bitflip:Axis8_Get_Encoder_Estimates:count=20:t=1", None),
+        ("bitflip:Axis8_Get_Encoder_Estimates:bit=12:count=20:t=1", 12),
+    ],
+)
 def test_bitflip_changes_exactly_one_bit(reference, fault, bit):
     loop = run([fault], t_end=1.2)
     ref = {round(m.timestamp, 9): bytes(m.data) for m in reference.frames(ENC_L)}
@@ -250,7 +262,10 @@ def test_corrupt_replaces_one_byte(reference):
     ref = {round(m.timestamp, 9): bytes(m.data) for m in reference.frames(ENC_L)}
     hit = [m for m in loop.frames(ENC_L) if bytes(m.data) != ref[round(m.timestamp, 9)]]
     assert len(hit) == 4 and all(m.data[2] == 0xAA for m in hit)
-    assert all(bytes(m.data[:2]) + bytes(m.data[3:]) == ref[round(m.timestamp, 9)][:2] + ref[round(m.timestamp, 9)][3:] for m in hit)
+    assert all(
+        bytes(m.data[:2]) + bytes(m.data[3:]) == ref[round(m.timestamp, 9)][:2] + ref[round(m.timestamp, 9)][3:]
+        for m in hit
+    )
 
 
 def test_a_short_dlc_is_refused_by_the_controller():
@@ -291,8 +306,11 @@ def test_babble_floods_at_its_rate_and_delays_the_others(reference):
     assert [e[3]["affected"] for e in loop.inj.events if e[2] == "fault_end"] == [1000]
     assert np.median(np.diff([m.timestamp for m in flood])) == pytest.approx(1 / 2000)
     ref = by_payload(reference.frames(ENC_L))
-    lag = {round(ref[bytes(m.data)].timestamp, 6): m.timestamp - ref[bytes(m.data)].timestamp
-           for m in loop.frames(ENC_L) if 1.0 <= ref[bytes(m.data)].timestamp < 1.5}  # fmt: skip
+    lag = {
+        round(ref[bytes(m.data)].timestamp, 6): m.timestamp - ref[bytes(m.data)].timestamp
+        for m in loop.frames(ENC_L)
+        if 1.0 <= ref[bytes(m.data)].timestamp < 1.5
+    }
     # at odd multiples of 5 ms only the two encoder frames are due: a babble frame falls due at the
     # same instant and wins the arbitration, so the left encoder (sent first) waits exactly one frame
     odd = [lag[t] for t in lag if round(t / 0.005) % 2]
@@ -327,8 +345,14 @@ def test_bus_off_silences_both_directions_and_sends_error_frames(reference):
     assert errors[1].arbitration_id & CAN_ERR_RESTARTED and errors[1].data[1] == CAN_ERR_CRTL_ACTIVE
     assert loop.node.counters["error_frames"] == 2
     names = [(e[2], e[3].get("status") or e[3].get("error_code")) for e in loop.inj.events if e[1] == "bus"]
-    assert names == [("fault_start", None), ("can_bus_error", "BIT_STUFFING_ERROR"), ("can_status", "ERROR_PASSIVE"),
-                     ("can_status", "BUS_OFF"), ("fault_end", None), ("can_status", "ERROR_ACTIVE")]
+    assert names == [
+        ("fault_start", None),
+        ("can_bus_error", "BIT_STUFFING_ERROR"),
+        ("can_status", "ERROR_PASSIVE"),
+        ("can_status", "BUS_OFF"),
+        ("fault_end", None),
+        ("can_status", "ERROR_ACTIVE"),
+    ]
     # the controller's commands did not reach the drives either: 0.5 s without one trips the watchdog
     assert loop.drives["L"].counters["watchdog"] >= 1 and loop.drives["R"].counters["watchdog"] >= 1
     assert [m for m in data if m.timestamp >= 1.5]  # traffic is back
@@ -348,7 +372,9 @@ def test_encoder_stuck_holds_the_position_of_one_drive():
     stuck = [decode(m) for m in loop.frames(ENC_L) if 1.0 <= m.timestamp < 2.0]
     before = decode([m for m in loop.frames(ENC_L) if m.timestamp < 1.0][-1])
     assert len(stuck) == 200
-    assert {v["Pos_Estimate"] for v in stuck} == {before["Pos_Estimate"]} and {v["Vel_Estimate"] for v in stuck} == {0.0}
+    assert {v["Pos_Estimate"] for v in stuck} == {before["Pos_Estimate"]} and {v["Vel_Estimate"] for v in stuck} == {
+        0.0
+    }
     right = [decode(m)["Pos_Estimate"] for m in loop.frames(ENC_R) if 1.0 <= m.timestamp < 2.0]
     assert right == sorted(right, reverse=True) and right[-1] < right[0]  # the right wheel turns on
     assert decode(next(m for m in loop.frames(ENC_L) if m.timestamp >= 2.0))["Pos_Estimate"] > before["Pos_Estimate"]
@@ -357,7 +383,9 @@ def test_encoder_stuck_holds_the_position_of_one_drive():
 def test_encoder_noise_has_its_standard_deviation(reference):
     loop = run(["encoder_noise:R:pos_std=0.01:t=1-3"])
     ref = {round(m.timestamp, 9): decode(m)["Pos_Estimate"] for m in reference.frames(ENC_R)}
-    err = np.array([decode(m)["Pos_Estimate"] - ref[round(m.timestamp, 9)] for m in loop.frames(ENC_R) if m.timestamp >= 1.0])
+    err = np.array(
+        [decode(m)["Pos_Estimate"] - ref[round(m.timestamp, 9)] for m in loop.frames(ENC_R) if m.timestamp >= 1.0]
+    )
     assert err.std() == pytest.approx(0.01, rel=0.15)
 
 
@@ -367,7 +395,9 @@ def test_under_voltage_reports_the_sag_sets_the_error_and_disarms():
         loop.run(0.9)
         assert loop.drives["L"].armed
         loop.run(1.5, t_start=0.9)
-        volts = [decode(m)["Bus_Voltage"] for m in loop.frames(ID["Axis8_Get_Bus_Voltage_Current"]) if m.timestamp >= 1.0]
+        volts = [
+            decode(m)["Bus_Voltage"] for m in loop.frames(ID["Axis8_Get_Bus_Voltage_Current"]) if m.timestamp >= 1.0
+        ]
         assert volts and set(volts) == {6.0}
         heartbeat = [decode(m) for m in loop.frames(ID["Axis8_Heartbeat"]) if m.timestamp >= 1.05]
         assert all(h["Axis_Error"] & DC_BUS_UNDER_VOLTAGE and h["Axis_State"] == IDLE for h in heartbeat)
@@ -382,7 +412,9 @@ def test_under_voltage_reports_the_sag_sets_the_error_and_disarms():
 def test_a_sag_above_the_trip_level_only_reports():
     loop = run(["under_voltage:L:voltage=10:t=1-2"])
     assert loop.drives["L"].armed and not loop.drives["L"].active_errors
-    assert {decode(m)["Bus_Voltage"] for m in loop.frames(ID["Axis8_Get_Bus_Voltage_Current"]) if 1.0 <= m.timestamp < 2.0} == {10.0}
+    assert {
+        decode(m)["Bus_Voltage"] for m in loop.frames(ID["Axis8_Get_Bus_Voltage_Current"]) if 1.0 <= m.timestamp < 2.0
+    } == {10.0}
 
 
 def test_a_silent_drive_sends_nothing_and_ignores_commands():
@@ -471,7 +503,9 @@ def test_imu_dropout_makes_the_controller_go_safe():
 
 
 def test_ice_patch_sets_both_friction_coefficients_at_its_edges():
-    inj = FaultInjector([parse_fault("ice:mu_static=0.1:mu_kinetic=0.05:t=2-4")], plant={"mu_static": 0.8, "mu_kinetic": 0.7})
+    inj = FaultInjector(
+        [parse_fault("ice:mu_static=0.1:mu_kinetic=0.05:t=2-4")], plant={"mu_static": 0.8, "mu_kinetic": 0.7}
+    )
     changes = {t: p for t in np.arange(0, 5, STEP).round(6) if (p := inj.plant_parameters(float(t)))}
     assert changes == {2.0: {"mu_static": 0.1, "mu_kinetic": 0.05}, 4.0: {"mu_static": 0.8, "mu_kinetic": 0.7}}
     assert [(e[0], e[2]) for e in inj.events] == [(2.0, "fault_start"), (4.0, "fault_end")]
@@ -488,8 +522,17 @@ def test_the_fmu_takes_the_ice_patch_mid_run(plant_fmu2):
 
 def test_push_payload_and_slope_add_to_the_disturbance_inputs():
     plant = {"m_body": 10.0, "m_chassis": 2.0, "m_wheel": 0.5, "g": 9.81}
-    inj = FaultInjector([parse_fault(f) for f in ("push:force=40:torque=3:t=1+0.1", "payload:mass=2:height=0.5:offset=0.1:t=2",
-                                                  "slope:angle=0.1:t=3-4")], plant=plant)  # fmt: skip
+    inj = FaultInjector(
+        [
+            parse_fault(f)
+            for f in (
+                "push:force=40:torque=3:t=1+0.1",
+                "payload:mass=2:height=0.5:offset=0.1:t=2",
+                "slope:angle=0.1:t=3-4",
+            )
+        ],
+        plant=plant,
+    )
 
     def inputs(t: float, alpha: float = 0.0) -> dict[str, float]:
         u = dict.fromkeys(("tau_L", "tau_R", "F_dist_L", "F_dist_R", "tau_dist_pitch", "F_dist_lat"), 0.0)
@@ -499,7 +542,9 @@ def test_push_payload_and_slope_add_to_the_disturbance_inputs():
     assert inputs(0.999)["F_dist_L"] == 0.0
     assert inputs(1.0) | {} == {**inputs(0.0), "F_dist_L": 20.0, "F_dist_R": 20.0, "tau_dist_pitch": 3.0}
     assert inputs(1.1)["tau_dist_pitch"] == 0.0
-    assert inputs(2.5, alpha=0.2)["tau_dist_pitch"] == pytest.approx(2 * 9.81 * (0.5 * math.sin(0.2) + 0.1 * math.cos(0.2)))
+    assert inputs(2.5, alpha=0.2)["tau_dist_pitch"] == pytest.approx(
+        2 * 9.81 * (0.5 * math.sin(0.2) + 0.1 * math.cos(0.2))
+    )
     u = inputs(3.5)
     assert u["F_dist_L"] == u["F_dist_R"] == pytest.approx(-13 * 9.81 * math.sin(0.1) / 2)
     assert inputs(4.0)["F_dist_L"] == 0.0
@@ -508,15 +553,35 @@ def test_push_payload_and_slope_add_to_the_disturbance_inputs():
 # -- parsing, events, seeds ---------------------------------------------------------------------------
 
 EXAMPLES = [
-    "drop:Get_Encoder_Estimates:p=0.5:t=2-8", "drop:0x109:count=5:t=1", "delay:Axis9_Get_Torques:delay=0.002:jitter=0.001:t=1+2",
-    "duplicate:Heartbeat:copies=3", "reorder:*:swap=any:direction=both", "bitflip:Get_Iq:bit=7:p=0.1", "corrupt:Set_Input_Torque:byte=3",
-    "dlc:Get_Torques:dlc=0", "freeze:EulerAngles:t=1-2", "babble:0x010:rate=500.5:dlc=2:t=1-2", "bus_off:crc:t=1-1.1",
-    "interface_down:t=3+0.2", "watchdog:R:t=1", "estop:t=2", "current_limit:L:limit=5.0", "encoder_stuck:R:t=1",
-    "encoder_noise:pos_std=0.001:vel_std=0.01", "under_voltage:L:voltage=6.5:trip_level=7.0:t=2-3", "silent:R:t=1-2",
-    "imu_bias:gyro_y:value=0.02", "imu_drift:alpha:rate=-0.001:t=5", "imu_noise:acc_z:std=0.2:t=1-2", "imu_stuck:t=1-2",
-    "imu_dropout:t=1+0.05", "ice:t=2-4:mu_static=0.1:mu_kinetic=0.1", "push:torque=-2.5:t=1+0.05", "payload:mass=3:height=0.8",
+    "drop:Get_Encoder_Estimates:p=0.5:t=2-8",
+    "drop:0x109:count=5:t=1",
+    "delay:Axis9_Get_Torques:delay=0.002:jitter=0.001:t=1+2",
+    "duplicate:Heartbeat:copies=3",
+    "reorder:*:swap=any:direction=both",
+    "bitflip:Get_Iq:bit=7:p=0.1",
+    "corrupt:Set_Input_Torque:byte=3",
+    "dlc:Get_Torques:dlc=0",
+    "freeze:EulerAngles:t=1-2",
+    "babble:0x010:rate=500.5:dlc=2:t=1-2",
+    "bus_off:crc:t=1-1.1",
+    "interface_down:t=3+0.2",
+    "watchdog:R:t=1",
+    "estop:t=2",
+    "current_limit:L:limit=5.0",
+    "encoder_stuck:R:t=1",
+    "encoder_noise:pos_std=0.001:vel_std=0.01",
+    "under_voltage:L:voltage=6.5:trip_level=7.0:t=2-3",
+    "silent:R:t=1-2",
+    "imu_bias:gyro_y:value=0.02",
+    "imu_drift:alpha:rate=-0.001:t=5",
+    "imu_noise:acc_z:std=0.2:t=1-2",
+    "imu_stuck:t=1-2",
+    "imu_dropout:t=1+0.05",
+    "ice:t=2-4:mu_static=0.1:mu_kinetic=0.1",
+    "push:torque=-2.5:t=1+0.05",
+    "payload:mass=3:height=0.8",
     "slope:angle=-0.05:t=10",
-]  # fmt: skip
+]
 
 
 def test_the_examples_cover_every_kind():
@@ -530,25 +595,28 @@ def test_parse_fault_round_trips(text):
     assert type(fault).model_validate(fault.model_dump()) == fault  # the scenario's [[fault]] table form
 
 
-@pytest.mark.parametrize("text, message", [
-    ("dorp:Get_Torques", "unknown kind 'dorp' (did you mean drop?)"),
-    ("drop:Get_Torques:pp=0.5", "'pp' is not a drop parameter (did you mean p?)"),
-    ("drop:Get_Torques:p=1.5", "field p: Input should be less than or equal to 1"),
-    ("drop:Get_Torques:p=high", "field p: Input should be a valid number"),
-    ("drop:Get_Torques:Heartbeat", "'Heartbeat' is not key=value"),
-    ("ice:mu_static=0.1", "field mu_kinetic: Field required"),
-    ("ice:mu_static=0.1:mu_kinetic=0.2", "field mu_kinetic: must not exceed mu_static"),
-    ("drop:t=4-2", "field t_end: must be after t_start"),
-    ("drop:t=soon", "t='soon' is not a window"),
-    ("drop:t=1:t_start=2", "t_start is given twice"),
-    ("estop:t=1-2", "field t_end: estop faults are instants"),
-    ("push:force=10:t=1", "field duration: push faults need t_end or duration"),
-    ("imu_bias:beta:value=1", "field channel: Input should be"),
-    ("bus_off:parity", "field error: Input should be"),
-    ("babble:0x800:rate=10:t=1-2", "field id: Input should be less than or equal to 2047"),
-    ("estop:L:R", "'R' is not key=value"),
-    ("imu_dropout:L", "imu_dropout fault takes no target"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("dorp:Get_Torques", "unknown kind 'dorp' (did you mean drop?)"),
+        ("drop:Get_Torques:pp=0.5", "'pp' is not a drop parameter (did you mean p?)"),
+        ("drop:Get_Torques:p=1.5", "field p: Input should be less than or equal to 1"),
+        ("drop:Get_Torques:p=high", "field p: Input should be a valid number"),
+        ("drop:Get_Torques:Heartbeat", "'Heartbeat' is not key=value"),
+        ("ice:mu_static=0.1", "field mu_kinetic: Field required"),
+        ("ice:mu_static=0.1:mu_kinetic=0.2", "field mu_kinetic: must not exceed mu_static"),
+        ("drop:t=4-2", "field t_end: must be after t_start"),
+        ("drop:t=soon", "t='soon' is not a window"),
+        ("drop:t=1:t_start=2", "t_start is given twice"),
+        ("estop:t=1-2", "field t_end: estop faults are instants"),
+        ("push:force=10:t=1", "field duration: push faults need t_end or duration"),
+        ("imu_bias:beta:value=1", "field channel: Input should be"),
+        ("bus_off:parity", "field error: Input should be"),
+        ("babble:0x800:rate=10:t=1-2", "field id: Input should be less than or equal to 2047"),
+        ("estop:L:R", "'R' is not key=value"),
+        ("imu_dropout:L", "imu_dropout fault takes no target"),
+    ],
+)
 def test_parse_fault_rejects_bad_strings_naming_what_is_wrong(text, message):
     with pytest.raises(FaultError, match="^fault '.*': .*" + _escape(message)):
         parse_fault(text)
@@ -582,12 +650,19 @@ def test_every_fault_has_its_events_and_windows():
     loop.inj.finish(2.5)
     assert loop.inj.events[-1][:3] == (2.5, "plant", "fault_end") and loop.inj.events[-1][3]["at_run_end"]
     summary = {s["fault"]: s for s in loop.inj.summary()}
-    assert summary["drop:Get_Torques:t=1.0-2.0"]["affected"] == 2 * 100 and summary["slope:t=2.0:angle=0.1"]["t_end"] is None
+    assert (
+        summary["drop:Get_Torques:t=1.0-2.0"]["affected"] == 2 * 100
+        and summary["slope:t=2.0:angle=0.1"]["t_end"] is None
+    )
 
 
 def test_same_seed_same_faults():
-    faults = ["drop:*:p=0.1:t=0.5-1.5", "delay:Get_Encoder_Estimates:delay=0.001:jitter=0.003:t=0.5-1.5",
-              "bitflip:Get_Torques:p=0.3", "imu_noise:gyro_y:std=0.1"]  # fmt: skip
+    faults = [
+        "drop:*:p=0.1:t=0.5-1.5",
+        "delay:Get_Encoder_Estimates:delay=0.001:jitter=0.003:t=0.5-1.5",
+        "bitflip:Get_Torques:p=0.3",
+        "imu_noise:gyro_y:std=0.1",
+    ]
 
     def trace(seed: int) -> list[tuple]:
         return [(m.timestamp, m.arbitration_id, bytes(m.data)) for m in run(faults, t_end=1.6, seed=seed).received]

@@ -76,7 +76,7 @@ def test_engine_matches_fmpy(runs, engine: str) -> None:
 
 def test_comparison_is_not_vacuous(runs, plant_fmu2: Path) -> None:
     """The start value and the inputs reach the FMU in every engine, and the state really moves."""
-    reference, _ = _result(runs, "fmpy")
+    _reference, _ = _result(runs, "fmpy")
     unforced, _ = simulate_fmpy_cs(plant_fmu2, PLANT_START, None, PLANT_STEP, PLANT_N_STEPS, PLANT_OUTPUTS)
     for name in ("fmpy", *ENGINES):
         result, _ = _result(runs, name)

@@ -69,9 +69,14 @@ def frames() -> st.SearchStrategy[can.Message]:
         arbitration_id = draw(st.sampled_from(NODE_IDS) | st.integers(0, 0x1FFFFFFF if extended else 0x7FF))
         remote = draw(st.booleans())
         data = b"" if remote else draw(st.binary(max_size=8))
-        return can.Message(arbitration_id=arbitration_id, is_extended_id=extended, is_remote_frame=remote,
-                           is_error_frame=draw(st.booleans()) and not remote, data=data,
-                           dlc=draw(st.integers(0, 8)) if remote else None)  # fmt: skip
+        return can.Message(
+            arbitration_id=arbitration_id,
+            is_extended_id=extended,
+            is_remote_frame=remote,
+            is_error_frame=draw(st.booleans()) and not remote,
+            data=data,
+            dlc=draw(st.integers(0, 8)) if remote else None,
+        )
 
     return frame()
 
@@ -99,9 +104,11 @@ def test_a_frame_with_fewer_bytes_than_its_dlc_is_counted_not_decoded():
 # -- scenario files -------------------------------------------------------------------------------------
 
 TOML_SCALARS = (
-    st.booleans() | st.integers(-(2**63), 2**63 - 1) | st.floats(allow_nan=True, allow_infinity=True)
+    st.booleans()
+    | st.integers(-(2**63), 2**63 - 1)
+    | st.floats(allow_nan=True, allow_infinity=True)
     | st.text(max_size=12)
-)  # fmt: skip
+)
 ONE_LINE = st.characters(blacklist_categories=("Cc", "Zl", "Zp", "Cs"))
 KEYS = st.text(ONE_LINE, min_size=1, max_size=8)
 TOML_VALUES = st.recursive(
@@ -114,18 +121,35 @@ FIELDS = {
     "plant": list(PlantParameters.model_fields),
     "reference": ["v", "omega", "steps", "tilt_step"],
     "imu": ["rate_hz", "noise_ratio", "noise_std", "bias"],
-    "drives": ["watchdog_timeout", "current_limit", "torque_constant", "current_time_constant", "encoder_cpr",
-               "bus_voltage", "phase_L", "phase_R", "feedback"],
+    "drives": [
+        "watchdog_timeout",
+        "current_limit",
+        "torque_constant",
+        "current_time_constant",
+        "encoder_cpr",
+        "bus_voltage",
+        "phase_L",
+        "phase_R",
+        "feedback",
+    ],
     "bus": ["interface", "channel", "bitrate", "log_format"],
     "rig": ["mode", "step", "duration", "seed", "command_latency", "lockstep_timeout", "overrun", "telemetry"],
     "controller": ["name", "rate_hz", "params", "stop_sending_at"],
-}  # fmt: skip
+}
 DISTURBANCE = st.fixed_dictionaries(
-    {"input": st.sampled_from(["F_dist_L", "tau_dist_pitch", "nope"]) | st.text(max_size=6),
-     "kind": st.sampled_from(["constant", "step", "pulse", "sine", "ramp"]), "amplitude": TOML_SCALARS},
-    optional={"t_start": TOML_SCALARS, "t_end": TOML_SCALARS, "frequency_hz": TOML_SCALARS, "phase": TOML_SCALARS,
-              "offset": TOML_SCALARS},
-)  # fmt: skip
+    {
+        "input": st.sampled_from(["F_dist_L", "tau_dist_pitch", "nope"]) | st.text(max_size=6),
+        "kind": st.sampled_from(["constant", "step", "pulse", "sine", "ramp"]),
+        "amplitude": TOML_SCALARS,
+    },
+    optional={
+        "t_start": TOML_SCALARS,
+        "t_end": TOML_SCALARS,
+        "frequency_hz": TOML_SCALARS,
+        "phase": TOML_SCALARS,
+        "offset": TOML_SCALARS,
+    },
+)
 
 
 def table(section: str) -> st.SearchStrategy[dict]:
@@ -135,9 +159,14 @@ def table(section: str) -> st.SearchStrategy[dict]:
 
 DOCUMENTS = st.fixed_dictionaries(
     {},
-    optional={"name": TOML_SCALARS, "description": TOML_SCALARS, "disturbance": st.lists(DISTURBANCE, max_size=3),
-              **{section: table(section) for section in FIELDS}, "extra": TOML_VALUES},
-)  # fmt: skip
+    optional={
+        "name": TOML_SCALARS,
+        "description": TOML_SCALARS,
+        "disturbance": st.lists(DISTURBANCE, max_size=3),
+        **{section: table(section) for section in FIELDS},
+        "extra": TOML_VALUES,
+    },
+)
 
 
 @pytest.fixture(scope="module")
@@ -177,9 +206,27 @@ def test_load_scenario_takes_any_text(scenario_file, text):
 
 
 @FAST
-@given(st.lists(st.text(ONE_LINE, max_size=30) | st.builds(lambda k, v: f"{k}={v}", st.sampled_from(
-    ["plant.m_body", "rig.duration", "disturbance.0.amplitude", "bus", "rig.mode.x", "imu.bias.gyro", "a.b.c"]),
-    st.text(max_size=10)), max_size=3))  # fmt: skip
+@given(
+    st.lists(
+        st.text(ONE_LINE, max_size=30)
+        | st.builds(
+            lambda k, v: f"{k}={v}",
+            st.sampled_from(
+                [
+                    "plant.m_body",
+                    "rig.duration",
+                    "disturbance.0.amplitude",
+                    "bus",
+                    "rig.mode.x",
+                    "imu.bias.gyro",
+                    "a.b.c",
+                ]
+            ),
+            st.text(max_size=10),
+        ),
+        max_size=3,
+    )
+)
 def test_overrides_load_or_name_a_field(scenario_file, overrides):
     scenario_file.write_text('name = "fuzz"\n[[disturbance]]\ninput = "F_dist_L"\nkind = "constant"\namplitude = 1.0\n')
     check_loads_or_names_a_field(scenario_file, overrides)
@@ -189,14 +236,43 @@ def test_overrides_load_or_name_a_field(scenario_file, overrides):
 
 
 @FAST
-@given(st.text(max_size=60) | st.builds(":".join, st.lists(
-    st.sampled_from(["drop", "delay", "babble", "push", "ice", "Get_Torques", "L", "p=0.5", "p=2", "t=1-2", "t=2-1",
-                     "count=0", "rate=10", "delay=0.1", "force=3", "mu_static=0.2", "mu_kinetic=0.3", "x=1", ""]),
-    min_size=1, max_size=5)))  # fmt: skip
+@given(
+    st.text(max_size=60)
+    | st.builds(
+        ":".join,
+        st.lists(
+            st.sampled_from(
+                [
+                    "drop",
+                    "delay",
+                    "babble",
+                    "push",
+                    "ice",
+                    "Get_Torques",
+                    "L",
+                    "p=0.5",
+                    "p=2",
+                    "t=1-2",
+                    "t=2-1",
+                    "count=0",
+                    "rate=10",
+                    "delay=0.1",
+                    "force=3",
+                    "mu_static=0.2",
+                    "mu_kinetic=0.3",
+                    "x=1",
+                    "",
+                ]
+            ),
+            min_size=1,
+            max_size=5,
+        ),
+    )
+)
 def test_parse_fault_parses_or_names_the_fault(text):
     try:
         fault = parse_fault(text)
     except FaultError as e:
-        assert str(e).startswith(f"fault {text.strip()!r}: ") or str(e).startswith("fault ")
+        assert str(e).startswith(f"fault {text.strip()!r}: ") or str(e).startswith("fault ")  # noqa: PT017 - hypothesis: the exception's message is the property
     else:
         assert parse_fault(format_fault(fault)) == fault

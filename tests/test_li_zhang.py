@@ -56,8 +56,18 @@ PAPER_START = {"theta_0": 0.2, "alpha_0": math.pi / 180, "v_0": 0.1}
 C0 = np.array([1.0, 1.0, 10.0, 20.0, 10.0, 10.0])
 NOISY = (2, 3, 4, 5)  # alpha, alpha_dot, theta, omega in x
 OUTPUTS = (
-    "phi_L", "phi_R", "alpha", "v", "alpha_dot", "theta", "omega", "F_lat", "friction_use", "slipping", "fallen",
-)  # fmt: skip
+    "phi_L",
+    "phi_R",
+    "alpha",
+    "v",
+    "alpha_dot",
+    "theta",
+    "omega",
+    "F_lat",
+    "friction_use",
+    "slipping",
+    "fallen",
+)
 
 
 def paper_heading(t: float) -> Reference:
@@ -107,10 +117,16 @@ def run_loop(
             tau = np.clip(demand, -TORQUE_LIMIT, TORQUE_LIMIT)
             it = law.internals()
             record = {
-                "t": t, "e_theta": math.remainder(y["theta"] - ref.theta, 2 * math.pi), "alpha": y["alpha"],
-                "demand": demand, "c": [it[f"c{i}"] for i in range(1, 7)], "lambda_e": it["lambda_e"],
-                "F_lat": y["F_lat"], "friction_use": y["friction_use"], "slipping": y["slipping"],
-            }  # fmt: skip
+                "t": t,
+                "e_theta": math.remainder(y["theta"] - ref.theta, 2 * math.pi),
+                "alpha": y["alpha"],
+                "demand": demand,
+                "c": [it[f"c{i}"] for i in range(1, 7)],
+                "lambda_e": it["lambda_e"],
+                "F_lat": y["F_lat"],
+                "friction_use": y["friction_use"],
+                "slipping": y["slipping"],
+            }
             for key, value in record.items():
                 rows.setdefault(key, []).append(value)
             for j in range(substeps):
@@ -326,7 +342,9 @@ MISMATCH = {
     "m+20%,I-20%": {"m_body": 12.0, "I_body_pitch": 0.8},
     "m-20%,I+20%": {"m_body": 8.0, "I_body_pitch": 1.2},
 }
-CASES = [("paper plant", False, {}), ("physical", True, {})] + [(f"physical, model {k}", True, v) for k, v in MISMATCH.items()]
+CASES = [("paper plant", False, {}), ("physical", True, {})] + [
+    (f"physical, model {k}", True, v) for k, v in MISMATCH.items()
+]
 
 
 @pytest.mark.parametrize("reaction, model_error", [c[1:] for c in CASES], ids=[c[0] for c in CASES])

@@ -27,8 +27,9 @@ ENV = {**os.environ, "RUST_LOG": "error"}
 
 
 def _cli(*args: str, cwd: Path | None = None, module: str = "rig.cli") -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", module, *args], cwd=cwd or ROOT, env=ENV, capture_output=True,
-                          text=True, timeout=600)  # fmt: skip
+    return subprocess.run(
+        [sys.executable, "-m", module, *args], cwd=cwd or ROOT, env=ENV, capture_output=True, text=True, timeout=600
+    )
 
 
 def _one_line_error(p: subprocess.CompletedProcess, *fragments: str) -> str:
@@ -98,8 +99,16 @@ def test_a_missing_or_damaged_fmu_is_a_plant_error_naming_the_file(tmp_path: Pat
         (["bench", "--repeats", "0"], ["--repeats", "above zero"]),
         (["scenario", "default", "--set", "rig.durration=3"], ["rig.durration", "unknown field"]),
     ],
-    ids=["telemetry-record", "telemetry-endpoint", "compare-scenario", "compare-duration", "matrix-file",
-         "matrix-fault", "bench", "scenario"],  # fmt: skip
+    ids=[
+        "telemetry-record",
+        "telemetry-endpoint",
+        "compare-scenario",
+        "compare-duration",
+        "matrix-file",
+        "matrix-fault",
+        "bench",
+        "scenario",
+    ],
 )
 def test_every_subcommand_reports_user_errors_in_one_line(args: list[str], fragments: list[str]) -> None:
     _one_line_error(_cli(*args), *fragments)
@@ -120,7 +129,8 @@ def test_the_controller_process_reports_user_errors_in_one_line(args: list[str],
 
 
 def test_the_plugin_fails_a_test_with_the_rigs_message(pytester: pytest.Pytester) -> None:
-    pytester.makepyfile(test_user="""
+    pytester.makepyfile(
+        test_user="""
 import pytest
 
 @pytest.mark.rig_scenario("default", "rig.duration=2", "plant.mu_static=0.3")
@@ -129,7 +139,8 @@ def test_icy(rig_run):
 
 def test_cmd_on_the_virtual_bus(rig_run):
     rig_run("default", "rig.duration=1")
-""")
+"""
+    )
     result = pytester.runpytest_subprocess("--rig-controller", "cmd:python -m controllers {scenario}", "-k", "cmd")
     result.assert_outcomes(failed=1)
     assert "cannot reach the rig's in-process virtual bus" in result.stdout.str()
@@ -189,8 +200,21 @@ def test_a_lockstep_scenario_tells_its_node_to_judge_staleness_by_the_rigs_timeo
 
 def test_a_real_time_run_that_misses_its_deadlines_says_so_first(tmp_path: Path) -> None:
     """A 20 us step: no Python loop keeps that, so the run is late throughout."""
-    p = _cli("run", "--mode", "realtime", "--duration", "0.2", "--set", "rig.step=2e-5", "--set", "plant.rk4_step=2e-5",
-             "--no-telemetry", "--quiet", "--out", str(tmp_path / "r"))  # fmt: skip
+    p = _cli(
+        "run",
+        "--mode",
+        "realtime",
+        "--duration",
+        "0.2",
+        "--set",
+        "rig.step=2e-5",
+        "--set",
+        "plant.rk4_step=2e-5",
+        "--no-telemetry",
+        "--quiet",
+        "--out",
+        str(tmp_path / "r"),
+    )
     assert p.returncode == 0, p.stderr
     first = p.stdout.splitlines()[0]
     assert first.startswith("REAL TIME MISSED:") and "carried out" in first, p.stdout
@@ -199,8 +223,17 @@ def test_a_real_time_run_that_misses_its_deadlines_says_so_first(tmp_path: Path)
 
 
 def test_safe_state_episodes_are_in_the_summary_and_its_text(tmp_path: Path) -> None:
-    p = _cli("run", "--duration", "6", "--fault", "imu_dropout:t=3-3.5", "--no-telemetry", "--quiet",
-             "--out", str(tmp_path / "r"))  # fmt: skip
+    p = _cli(
+        "run",
+        "--duration",
+        "6",
+        "--fault",
+        "imu_dropout:t=3-3.5",
+        "--no-telemetry",
+        "--quiet",
+        "--out",
+        str(tmp_path / "r"),
+    )
     assert p.returncode == 0, p.stderr
     s = json.loads((tmp_path / "r" / "summary.json").read_text())
     assert s["controller"]["safe_episodes"] == 1
@@ -219,8 +252,19 @@ def test_figures_counted_after_the_settling_time_are_na_in_a_short_run(tmp_path:
 
 
 def test_faults_are_printed_as_text_not_a_dict_and_a_late_one_warns(tmp_path: Path) -> None:
-    p = _cli("run", "--duration", "4", "--fault", "bus_off:t=1+0.3", "--fault", "estop:t=9", "--no-telemetry",
-             "--quiet", "--out", str(tmp_path / "r"))  # fmt: skip
+    p = _cli(
+        "run",
+        "--duration",
+        "4",
+        "--fault",
+        "bus_off:t=1+0.3",
+        "--fault",
+        "estop:t=9",
+        "--no-telemetry",
+        "--quiet",
+        "--out",
+        str(tmp_path / "r"),
+    )
     assert p.returncode == 0, p.stderr
     assert "fault bus_off:t=1.0+0.3:" in p.stdout and "{" not in p.stdout, p.stdout
     assert "warning: fault estop:t=9.0 starts at 9 s, after the run's end at 4 s: it never acts" in p.stderr

@@ -86,7 +86,9 @@ def test_first_order_current_loop_reaches_63_percent_after_one_time_constant() -
     iq = last(d.on_frame(rtr("Get_Iq"), 5 * TAU), "Get_Iq")
     assert torques["Torque_Target"] == pytest.approx(2.0)
     assert torques["Torque_Estimate"] == pytest.approx(d.torque, rel=1e-6)
-    assert iq["Iq_Setpoint"] == pytest.approx(2.0 / 0.5) and iq["Iq_Measured"] == pytest.approx(d.torque / 0.5, rel=1e-6)
+    assert iq["Iq_Setpoint"] == pytest.approx(2.0 / 0.5) and iq["Iq_Measured"] == pytest.approx(
+        d.torque / 0.5, rel=1e-6
+    )
 
 
 def test_lag_is_independent_of_how_often_the_drive_is_updated() -> None:
@@ -189,7 +191,12 @@ def test_feedback_runs_on_the_drives_own_timer() -> None:
         for frame in d.update(t, 0.0, 0.0):
             assert frame.timestamp <= t
             stamps.setdefault(decode(frame)[0], []).append(frame.timestamp)
-    for name, period in (("Get_Encoder_Estimates", 0.005), ("Get_Iq", 0.004), ("Heartbeat", 0.1), ("Get_Bus_Voltage_Current", 0.1)):
+    for name, period in (
+        ("Get_Encoder_Estimates", 0.005),
+        ("Get_Iq", 0.004),
+        ("Heartbeat", 0.1),
+        ("Get_Bus_Voltage_Current", 0.1),
+    ):
         assert stamps[name][0] == pytest.approx(0.0013)
         assert np.diff(stamps[name]) == pytest.approx(period)
     assert "Get_Torques" not in stamps

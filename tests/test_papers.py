@@ -71,7 +71,9 @@ class Run:
     def settled(self, signal: np.ndarray) -> float:
         """The time from which |signal| stays under BAND (inf if it ends outside)."""
         outside = np.flatnonzero(np.abs(signal) >= BAND)
-        return 0.0 if not len(outside) else math.inf if outside[-1] == len(signal) - 1 else float(self.t[outside[-1] + 1])
+        return (
+            0.0 if not len(outside) else math.inf if outside[-1] == len(signal) - 1 else float(self.t[outside[-1] + 1])
+        )
 
 
 def rig_run(tmp_path: Path, name: str, *overrides: str, folder: str = "run") -> Run:
@@ -107,7 +109,9 @@ def assert_li_zhang_tracks(run: Run, t_end: float) -> None:
     assert run.after(run.heading_error, 5.0).max() < BAND, "heading not within 0.02 rad of 0.05 t after 5 s"
     assert run.after(run.plant["alpha"], 2.0).max() < 0.05, "tilt not within 0.05 rad after 2 s"
     c = np.column_stack([run.law[f"c{i}"] for i in range(1, 7)])
-    assert np.all(np.isfinite(c)) and np.all(c > 0.0) and np.all(c <= LZ_C0 + 1e-9), "adaptive parameters left [0, c(0)]"
+    assert np.all(np.isfinite(c)) and np.all(c > 0.0) and np.all(c <= LZ_C0 + 1e-9), (
+        "adaptive parameters left [0, c(0)]"
+    )
     late = c[run.law["time"] >= t_end - 5.0]
     assert np.all(late[-1] - late[0] < 0.1 * LZ_C0), "adaptive parameters drifting"
     # the drives clip at the limit; what the law asks must stay inside it but for the rare peak of
@@ -123,7 +127,9 @@ def test_li_zhang_paper_scenario(tmp_path: Path, name: str) -> None:
     run = rig_run(tmp_path, name)
     assert run.scenario.imu.noise_ratio == 0.05 and len(run.scenario.disturbance) == 5
     assert_li_zhang_tracks(run, 20.0)
-    assert abs(run.heading_error[0]) == pytest.approx(0.2, abs=1e-9), "the paper's 0.2 rad start (reference.theta_0 = 0)"
+    assert abs(run.heading_error[0]) == pytest.approx(0.2, abs=1e-9), (
+        "the paper's 0.2 rad start (reference.theta_0 = 0)"
+    )
     assert_report(run, "li_zhang")
 
 
@@ -162,7 +168,9 @@ LZ_MISMATCH = {
 @pytest.mark.parametrize("case", LZ_MISMATCH)
 def test_li_zhang_under_model_mismatch(tmp_path: Path, name: str, case: str) -> None:
     m, inertia = LZ_MISMATCH[case]
-    run = rig_run(tmp_path, name, "rig.duration=10.0", f"controller.params.model={{m_body = {m}, I_body_pitch = {inertia}}}")
+    run = rig_run(
+        tmp_path, name, "rig.duration=10.0", f"controller.params.model={{m_body = {m}, I_body_pitch = {inertia}}}"
+    )
     assert_li_zhang_tracks(run, 10.0)
 
 
@@ -201,7 +209,9 @@ def test_dao_paper_scenario(tmp_path: Path, case: str) -> None:
     name, overrides, t_tilt = DAO_CASES[case]
     run = rig_run(tmp_path, name, "rig.duration=12.0", *overrides)
     # the references start at theta_d = 0 and s_d = -1.3 m (reference.theta_0, reference.s_0)
-    assert run.position_error[0] == pytest.approx(1.5, abs=1e-3) and run.heading_error[0] == pytest.approx(0.5, abs=1e-3)
+    assert run.position_error[0] == pytest.approx(1.5, abs=1e-3) and run.heading_error[0] == pytest.approx(
+        0.5, abs=1e-3
+    )
     assert_dao_recovers(run, t_tilt)
     assert run.after(run.plant["alpha"], t_tilt - 1.0).max() > BAND, "settles a second earlier: tighten the bound"
     assert_report(run, "dao")
@@ -215,10 +225,17 @@ def test_dao_physical_meets_the_issues_5_s(tmp_path: Path) -> None:
     2.4 % low; replayed on plant truth the estimator is exact, so that is the measured signals')."""
     run = rig_run(tmp_path, "dao-2019-physical", "rig.duration=12.0")
     params = run.scenario.controller.params
-    assert (params["k1"], params["k2"], list(params["c_diag"]), params["plan"]) == (76.8, 19.2, [0.1, 0.1, 30.0, 10.0], True)
+    assert (params["k1"], params["k2"], list(params["c_diag"]), params["plan"]) == (
+        76.8,
+        19.2,
+        [0.1, 0.1, 30.0, 10.0],
+        True,
+    )
     assert (params["plan_lean"], params["estimate"]) == (0.75, True)
     assert_dao_recovers(run, t_tilt=4.5, t_heading=2.0, t_position=4.5)
-    assert run.law["m_model"][-1] == pytest.approx(1.5, rel=0.03) and run.law["J_a_model"][-1] == pytest.approx(2.16, rel=0.03)
+    assert run.law["m_model"][-1] == pytest.approx(1.5, rel=0.03) and run.law["J_a_model"][-1] == pytest.approx(
+        2.16, rel=0.03
+    )
     switch = float(run.law["switch_time"][np.isfinite(run.law["switch_time"])][0])
     planned = np.isfinite(run.law["plan_T"])
     assert planned.any() and run.law["time"][planned][0] >= switch
@@ -227,8 +244,13 @@ def test_dao_physical_meets_the_issues_5_s(tmp_path: Path) -> None:
 
 def test_dao_physical_within_the_rigs_20_Nm_drives(tmp_path: Path) -> None:
     """On the physical plant the motors push the 1.5 kg pendulum directly: the rig's own drives suffice."""
-    run = rig_run(tmp_path, "dao-2019-physical", "rig.duration=12.0", "drives.current_limit=40.0",
-                  "controller.params.torque_limit=20.0")  # fmt: skip
+    run = rig_run(
+        tmp_path,
+        "dao-2019-physical",
+        "rig.duration=12.0",
+        "drives.current_limit=40.0",
+        "controller.params.torque_limit=20.0",
+    )
     assert max(np.abs(run.plant["tau_L"]).max(), np.abs(run.plant["tau_R"]).max()) <= 20.0 + 1e-6
     assert_dao_recovers(run, t_tilt=5.0)  # as shipped: 4.76 s (Table V: 6.55 s; 7.09 s before the LeanPlan)
 
@@ -252,7 +274,12 @@ SWITCH_RATE_BOUND = {"dao-2019": 80_000.0, "dao-2019-physical": 11_000.0}
 def test_dao_backstepping_takes_the_jump_out_of_the_switch(tmp_path: Path, name: str) -> None:
     """(36)-(37) against the naive switch from (35) straight to u_bar, on the torque the drives
     gave; the paper's law, so without the physical scenario's LeanPlan (see the next test)."""
-    paper_law = ("rig.duration=2.0", *TABLE_V, *PLAN_06, "controller.params.plan=false")  # PLANNED falls without its plan
+    paper_law = (
+        "rig.duration=2.0",
+        *TABLE_V,
+        *PLAN_06,
+        "controller.params.plan=false",
+    )  # PLANNED falls without its plan
     naive_run = rig_run(tmp_path, name, *paper_law, "controller.params.backstepping=false", folder="naive")
     naive, naive_elsewhere = switch_torque_rate(naive_run)
     paper, _ = switch_torque_rate(rig_run(tmp_path, name, *paper_law, folder="paper"))
@@ -271,7 +298,9 @@ def test_dao_plan_starts_on_the_state_so_no_switch_jumps(tmp_path: Path, backste
     run = rig_run(tmp_path, "dao-2019-physical", "rig.duration=2.0", *TABLE_V, *PLAN_06, bs, folder="table-v")
     at_switch, elsewhere = switch_torque_rate(run)
     assert at_switch < 0.5 * elsewhere, f"{at_switch:.0f} N m/s at the switch, {elsewhere:.0f} elsewhere"
-    at_switch, elsewhere = switch_torque_rate(rig_run(tmp_path, "dao-2019-physical", "rig.duration=2.0", bs, folder="shipped"))
+    at_switch, elsewhere = switch_torque_rate(
+        rig_run(tmp_path, "dao-2019-physical", "rig.duration=2.0", bs, folder="shipped")
+    )
     bound = 3_000.0 if backstepping else 3_600.0  # 2 770 and 3 350 measured
     assert at_switch < min(bound, 0.85 * elsewhere), f"{at_switch:.0f} N m/s at the switch, {elsewhere:.0f} elsewhere"
 
@@ -283,8 +312,11 @@ def dao_mismatch(f_m: float, f_J: float) -> list[str]:
     m0, l2 = 1.5, 1.2**2
     I_model = max(0.0, f_m * m0 * l2 / f_J - m0 * l2)
     I_plant = f_J * (I_model + m0 * l2) - f_m * m0 * l2
-    return [f"plant.m_body={f_m * m0}", f"plant.I_body_pitch={I_plant}",
-            f"controller.params.model={{m_body = {m0}, I_body_pitch = {I_model}}}"]  # fmt: skip
+    return [
+        f"plant.m_body={f_m * m0}",
+        f"plant.I_body_pitch={I_plant}",
+        f"controller.params.model={{m_body = {m0}, I_body_pitch = {I_model}}}",
+    ]
 
 
 # per plant: the tuning and the tilt bound its worst case meets, the issue's 5 s or tighter. With

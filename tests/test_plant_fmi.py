@@ -80,8 +80,15 @@ def open_loop_input(t_end: float = 1.5, dt: float = 1e-3) -> np.ndarray:
 @pytest.mark.parametrize("fmi_type", ["CoSimulation", "ModelExchange"])
 def test_fmi2_and_fmi3_give_the_same_trajectories(plant_fmu2, plant_fmu3, fmi_type):
     out = ["x", "y", "theta", "alpha", "v", "omega", "alpha_dot", "F_lat", "energy"]
-    kw = dict(fmi_type=fmi_type, stop_time=1.5, output_interval=1e-3, input=open_loop_input(),
-              start_values={"alpha_0": 0.01}, output=out, relative_tolerance=1e-10)  # fmt: skip
+    kw = dict(
+        fmi_type=fmi_type,
+        stop_time=1.5,
+        output_interval=1e-3,
+        input=open_loop_input(),
+        start_values={"alpha_0": 0.01},
+        output=out,
+        relative_tolerance=1e-10,
+    )
     r2, r3 = simulate_fmu(str(plant_fmu2), **kw), simulate_fmu(str(plant_fmu3), **kw)
     assert np.ptp(r2["alpha"]) > 0.01 and np.ptp(r2["theta"]) > 0.01
     for name in out:
@@ -131,8 +138,14 @@ def test_sources_compile_into_a_working_binary(plant_fmu2, plant_fmu3, which, tm
 @pytest.mark.parametrize("fmi_type", ["ModelExchange", "CoSimulation"])
 def test_fmpy_simulates_a_fall_and_keeps_stepping(plant_fmu2, plant_fmu3, which, fmi_type):
     fmu = plant_fmu2 if which == 2 else plant_fmu3
-    r = simulate_fmu(str(fmu), fmi_type=fmi_type, stop_time=4.0, output_interval=1e-3,
-                     start_values={"alpha_0": 0.05}, output=["alpha", "fallen", "v", "energy"])  # fmt: skip
+    r = simulate_fmu(
+        str(fmu),
+        fmi_type=fmi_type,
+        stop_time=4.0,
+        output_interval=1e-3,
+        start_values={"alpha_0": 0.05},
+        output=["alpha", "fallen", "v", "energy"],
+    )
     assert r["fallen"][-1] and not r["fallen"][0]
     fall = np.argmax(r["fallen"])
     assert r["alpha"][fall] == pytest.approx(1.4, abs=1e-9)
@@ -145,6 +158,7 @@ def test_many_lifecycles_two_instances_and_bit_identical_repeats(plant_fmu2):
     vr = {v.name: v.valueReference for v in md.modelVariables}
     d = extract(str(plant_fmu2))
     try:
+
         def run(fmu: FMU2Slave, alpha0: float, n: int = 200) -> list[float]:
             fmu.setupExperiment(startTime=0.0)
             fmu.enterInitializationMode()
@@ -158,8 +172,9 @@ def test_many_lifecycles_two_instances_and_bit_identical_repeats(plant_fmu2):
             return out
 
         def make(name: str) -> FMU2Slave:
-            f = FMU2Slave(guid=md.guid, unzipDirectory=d, modelIdentifier=md.coSimulation.modelIdentifier,
-                          instanceName=name)  # fmt: skip
+            f = FMU2Slave(
+                guid=md.guid, unzipDirectory=d, modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name
+            )
             f.instantiate()
             return f
 

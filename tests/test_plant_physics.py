@@ -23,10 +23,20 @@ INPUTS = ("tau_L", "tau_R", "F_dist_L", "F_dist_R", "tau_dist_pitch", "F_dist_la
 
 # A robot with every inertia non-zero, so that no term of the equations hides behind a zero.
 RICH = {
-    "m_body": 12.0, "l_com": 0.6, "I_body_pitch": 0.8, "I_body_roll": 0.5, "I_body_yaw": 0.3,
-    "m_chassis": 3.0, "I_chassis_yaw": 0.2, "m_wheel": 1.1, "I_wheel": 0.04, "I_wheel_diam": 0.02,
-    "r_wheel": 0.2, "track": 0.6, "b_bearing": 0.0,
-}  # fmt: skip
+    "m_body": 12.0,
+    "l_com": 0.6,
+    "I_body_pitch": 0.8,
+    "I_body_roll": 0.5,
+    "I_body_yaw": 0.3,
+    "m_chassis": 3.0,
+    "I_chassis_yaw": 0.2,
+    "m_wheel": 1.1,
+    "I_wheel": 0.04,
+    "I_wheel_diam": 0.02,
+    "r_wheel": 0.2,
+    "track": 0.6,
+    "b_bearing": 0.0,
+}
 
 # Hanging below the axle, with ground contact out of reach: a stable swing that never
 # falls, for conservation laws over long horizons.
@@ -188,9 +198,13 @@ def mirror_state(s: dict) -> dict:
 
 def mirror_inputs(u: dict) -> dict:
     return {
-        "tau_L": u["tau_R"], "tau_R": u["tau_L"], "F_dist_L": u["F_dist_R"], "F_dist_R": u["F_dist_L"],
-        "tau_dist_pitch": u["tau_dist_pitch"], "F_dist_lat": -u["F_dist_lat"],
-    }  # fmt: skip
+        "tau_L": u["tau_R"],
+        "tau_R": u["tau_L"],
+        "F_dist_L": u["F_dist_R"],
+        "F_dist_R": u["F_dist_L"],
+        "tau_dist_pitch": u["tau_dist_pitch"],
+        "F_dist_lat": -u["F_dist_lat"],
+    }
 
 
 @pytest.mark.parametrize("contact", ["stick", "slip"])
@@ -235,13 +249,24 @@ def test_mirrored_turn_gives_mirrored_trajectory(plant_fmu2):
 
 def random_robot(rng: np.random.Generator, reaction: bool) -> dict:
     return {
-        "m_body": rng.uniform(2, 30), "l_com": rng.uniform(0.1, 1.5), "I_body_pitch": rng.uniform(0.05, 2),
-        "I_body_roll": rng.uniform(0, 1), "I_body_yaw": rng.uniform(0, 1), "m_chassis": rng.uniform(0, 5),
-        "I_chassis_yaw": rng.uniform(0, 0.5), "m_wheel": rng.uniform(0.1, 2), "I_wheel": rng.uniform(0.01, 0.6),
-        "I_wheel_diam": rng.uniform(0, 0.3), "r_wheel": rng.uniform(0.05, 0.6), "track": rng.uniform(0.2, 1.2),
-        "b_bearing": rng.uniform(0, 0.5), "imu_height": rng.uniform(-0.2, 1.0), "mu_kinetic": 0.3,
-        "mu_static": 0.4, "reaction_torque": reaction,
-    }  # fmt: skip
+        "m_body": rng.uniform(2, 30),
+        "l_com": rng.uniform(0.1, 1.5),
+        "I_body_pitch": rng.uniform(0.05, 2),
+        "I_body_roll": rng.uniform(0, 1),
+        "I_body_yaw": rng.uniform(0, 1),
+        "m_chassis": rng.uniform(0, 5),
+        "I_chassis_yaw": rng.uniform(0, 0.5),
+        "m_wheel": rng.uniform(0.1, 2),
+        "I_wheel": rng.uniform(0.01, 0.6),
+        "I_wheel_diam": rng.uniform(0, 0.3),
+        "r_wheel": rng.uniform(0.05, 0.6),
+        "track": rng.uniform(0.2, 1.2),
+        "b_bearing": rng.uniform(0, 0.5),
+        "imu_height": rng.uniform(-0.2, 1.0),
+        "mu_kinetic": 0.3,
+        "mu_static": 0.4,
+        "reaction_torque": reaction,
+    }
 
 
 @pytest.mark.parametrize("contact", ["stick", "slip"])
@@ -255,9 +280,18 @@ def test_independent_lagrangian_derivation_agrees(plant_fmu2, contact):
         params = random_robot(rng, reaction=bool(trial % 2))
         if contact == "slip":
             params.update(mu_static=0.03, mu_kinetic=0.02)
-        state = {"theta": rng.uniform(-3, 3), "alpha": rng.uniform(-1.2, 1.2), "v": rng.uniform(-2, 2),
-                 "v_lat": 0.0, "omega": rng.uniform(-2, 2), "alpha_dot": rng.uniform(-2, 2),
-                 "x": rng.uniform(-5, 5), "y": rng.uniform(-5, 5), "phi_L": 0.3, "phi_R": -0.2}  # fmt: skip
+        state = {
+            "theta": rng.uniform(-3, 3),
+            "alpha": rng.uniform(-1.2, 1.2),
+            "v": rng.uniform(-2, 2),
+            "v_lat": 0.0,
+            "omega": rng.uniform(-2, 2),
+            "alpha_dot": rng.uniform(-2, 2),
+            "x": rng.uniform(-5, 5),
+            "y": rng.uniform(-5, 5),
+            "phi_L": 0.3,
+            "phi_R": -0.2,
+        }
         u = dict(zip(INPUTS, rng.uniform(-5, 5, len(INPUTS))))
         h = params.pop("imu_height")
         me = ModelExchange(plant_fmu2, params | {"imu_height": h})
@@ -276,9 +310,15 @@ def test_independent_lagrangian_derivation_agrees(plant_fmu2, contact):
             d = dict(zip(STATES, me.derivatives()))
             expect = ref.accelerations(params, state, u, contact=contact, slip_dir=slip_dir)
             pairs = {
-                "v": "v_dot", "v_lat": "v_lat_dot", "omega": "omega_dot", "alpha_dot": "alpha_ddot",
-                "x": "x_dot", "y": "y_dot", "phi_L": "phi_dot_L", "phi_R": "phi_dot_R",
-            }  # fmt: skip
+                "v": "v_dot",
+                "v_lat": "v_lat_dot",
+                "omega": "omega_dot",
+                "alpha_dot": "alpha_ddot",
+                "x": "x_dot",
+                "y": "y_dot",
+                "phi_L": "phi_dot_L",
+                "phi_R": "phi_dot_R",
+            }
             for fmu_name, ref_name in pairs.items():
                 assert d[fmu_name] == pytest.approx(expect[ref_name], abs=1e-8), (trial, fmu_name)
             F_lat, F_normal, energy = me.get("F_lat", "F_normal", "energy")
@@ -338,7 +378,7 @@ def test_slip_starts_outside_the_friction_cone_and_stops_again(plant_fmu2):
     ctrl = lqr_feedback(params, reference=ctrl_reference)
     out = ("slipping", "friction_use", "F_lat", "F_normal", "v_lat", "alpha", "fallen")
     traj = run_cs(plant_fmu2, params, 8.0, ctrl, out)
-    slipping, use, F_lat, F_n, v_lat, alpha, fallen = traj.T
+    slipping, use, F_lat, F_n, v_lat, _alpha, fallen = traj.T
     assert not fallen.any()
     starts, stops = np.flatnonzero(np.diff(slipping) > 0), np.flatnonzero(np.diff(slipping) < 0)
     assert len(starts) >= 1 and len(stops) >= 1 and stops[-1] > starts[0]

@@ -6,7 +6,7 @@ import re
 
 pytest_plugins = ["pytester"]
 
-USER_TEST = '''
+USER_TEST = """
 import pytest
 
 @pytest.mark.rig_scenario("default", "rig.duration=3", "reference.steps=[]")
@@ -18,7 +18,7 @@ def test_upright(rig_run, record_property):
 def test_impossible(rig_run):
     run = rig_run()
     run.signal("alpha").after(0.5).stays_within(1e-6)
-'''
+"""
 
 
 def test_a_failing_requirement_reads_like_one_and_keeps_the_record(pytester):
@@ -27,7 +27,9 @@ def test_a_failing_requirement_reads_like_one_and_keeps_the_record(pytester):
     result = pytester.runpytest_subprocess("--rig-records", str(records), "--junitxml=report.xml")
     result.assert_outcomes(passed=1, failed=1)
     text = result.stdout.str()
-    m = re.search(r"alpha must stay within 0 \+/- 1e-06 after 0\.5 s, but was (\S+) at t = (\S+) s \(record: (\S+)\)", text)
+    m = re.search(
+        r"alpha must stay within 0 \+/- 1e-06 after 0\.5 s, but was (\S+) at t = (\S+) s \(record: (\S+)\)", text
+    )
     assert m, text
     assert float(m.group(2)) >= 0.5 and abs(float(m.group(1))) > 1e-6
     kept = list(records.glob("*test_impossible*/run0/summary.json"))

@@ -15,7 +15,6 @@ import time
 from pathlib import Path
 
 import pytest
-
 from readme_blocks import ROOT, Block, blocks, scratch
 
 BLOCKS = blocks()
@@ -67,24 +66,52 @@ def test_repo_block_runs_as_written(block: Block) -> None:
 @pytest.mark.parametrize("block", _by_mode("pytest"), ids=lambda b: b.id)
 def test_pytest_block_passes_as_written(block: Block, tmp_path: Path) -> None:
     folder = scratch(tmp_path, BLOCKS)
-    p = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", block.argument],
-                       cwd=folder, env=ENV, capture_output=True, text=True, timeout=900)  # fmt: skip
+    p = subprocess.run(
+        [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", block.argument],
+        cwd=folder,
+        env=ENV,
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
     tests = block.body.count("\ndef test_")
     assert p.returncode == 0 and f"{tests} passed" in p.stdout, f"{block.id}:\n{p.stdout[-3000:]}"
 
 
+@pytest.mark.serial  # `wiprig telemetry` as written connects to 7447: no other rig may be running
 @pytest.mark.parametrize("block", _by_mode("with-rig"), ids=lambda b: b.id)
 def test_telemetry_block_runs_beside_a_rig(block: Block, tmp_path: Path) -> None:
     """Each line while a real-time rig runs; a line still running after a while (the live view)
     is ended with Ctrl-C, as its user would, and must end cleanly."""
     folder = scratch(tmp_path, BLOCKS)
-    rig = subprocess.Popen([str(ROOT / ".venv/bin/wiprig"), "run", "--mode", "realtime", "--duration", "40", "--quiet",
-                            "--out", str(folder / "rig")], cwd=folder, env=ENV, stdout=subprocess.PIPE, text=True)  # fmt: skip
+    rig = subprocess.Popen(
+        [
+            str(ROOT / ".venv/bin/wiprig"),
+            "run",
+            "--mode",
+            "realtime",
+            "--duration",
+            "40",
+            "--quiet",
+            "--out",
+            str(folder / "rig"),
+        ],
+        cwd=folder,
+        env=ENV,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     try:
         assert "telemetry: Zenoh on" in rig.stdout.readline()
         for command in block.commands():
-            proc = subprocess.Popen(["bash", "-c", f"exec {command}"], cwd=folder, env=ENV,
-                                    stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+            proc = subprocess.Popen(
+                ["bash", "-c", f"exec {command}"],
+                cwd=folder,
+                env=ENV,
+                stdout=subprocess.PIPE,
+                stderr=subprocess.PIPE,
+                text=True,
+            )
             try:
                 out, err = proc.communicate(timeout=60)
             except subprocess.TimeoutExpired:

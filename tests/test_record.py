@@ -145,7 +145,7 @@ def test_summary_carries_the_metrics(tmp_path: Path, scenario: Scenario) -> None
 
 def test_an_exception_leaves_a_readable_record_with_status_error(tmp_path: Path, scenario: Scenario) -> None:
     folder = tmp_path / "run"
-    with pytest.raises(RuntimeError, match="plant exploded"):
+    with pytest.raises(RuntimeError, match="plant exploded"):  # noqa: PT012 - the record is written then fails
         with RunRecord(folder, scenario, COLUMNS) as record:
             write_run(record, rows=3)
             raise RuntimeError("plant exploded")
@@ -159,7 +159,7 @@ def test_an_exception_leaves_a_readable_record_with_status_error(tmp_path: Path,
 
 
 def test_ctrl_c_is_recorded_as_interrupted(tmp_path: Path, scenario: Scenario) -> None:
-    with pytest.raises(KeyboardInterrupt):
+    with pytest.raises(KeyboardInterrupt):  # noqa: PT012 - the record is written then fails
         with RunRecord(tmp_path / "run", scenario, COLUMNS) as record:
             write_run(record, rows=2)
             raise KeyboardInterrupt
@@ -306,7 +306,9 @@ def test_reading_a_block_at_a_time_gives_the_whole_series_envelope(tmp_path: Pat
     path = tmp_path / "plant.csv"
     with open(path, "w") as f:
         f.write("time,alpha,tau_L\n")
-        f.writelines(f"{a!r},{b!r},{c!r}\n" for a, b, c in zip(t.tolist(), cols["alpha"].tolist(), cols["tau_L"].tolist()))
+        f.writelines(
+            f"{a!r},{b!r},{c!r}\n" for a, b, c in zip(t.tolist(), cols["alpha"].tolist(), cols["tau_L"].tolist())
+        )
         f.write("23.457,0.1")  # a last line cut short by a crash is not a row
     reduced = reduce_plant(path, scenario, ["alpha", "tau_L"], ["tau_L_rate"], max_points=500, block_rows=1_000)
     whole = {"time": t, **cols}
@@ -337,8 +339,10 @@ def test_an_mf4_bus_log_decodes_with_cantools_and_agrees_with_the_plant(tmp_path
     """A real run driving off at 0.2 s, its bus logged as MF4: python-can reads every frame back,
     cantools decodes them with the project's DBC files, and each drive's encoder estimate is its
     wheel angle in plant.csv, in turns, quantised to 1/8192 turn (as the BLF test in test_rig)."""
-    scenario = load_scenario("default", ["rig.duration=1.5", "rig.telemetry=false", "bus.log_format='mf4'",
-                                         "reference.steps=[{ t = 0.2, v = 0.5 }]"])  # fmt: skip
+    scenario = load_scenario(
+        "default",
+        ["rig.duration=1.5", "rig.telemetry=false", "bus.log_format='mf4'", "reference.steps=[{ t = 0.2, v = 0.5 }]"],
+    )
     result = run_scenario(scenario, out=tmp_path / "mf4", report=False)
     assert result.completed and (tmp_path / "mf4" / "bus.mf4").is_file()
     db = cantools.database.Database()
@@ -386,8 +390,9 @@ def test_tracking_figures_are_null_for_a_run_no_longer_than_the_settling_time() 
 
 
 def test_a_two_second_run_has_null_tracking_figures_that_readers_cope_with(tmp_path: Path, plant_fmu2: Path) -> None:
-    result = run_scenario(load_scenario("default", [f"rig.duration={SETTLING_TIME}", "rig.telemetry=false"]),
-                          out=tmp_path / "short")  # fmt: skip
+    result = run_scenario(
+        load_scenario("default", [f"rig.duration={SETTLING_TIME}", "rig.telemetry=false"]), out=tmp_path / "short"
+    )
     on_disk = json.loads((tmp_path / "short" / "summary.json").read_text())
     assert on_disk["status"] == "completed"
     assert [on_disk["metrics"][k] for k in ("tilt", "heading_error", "velocity_error")] == [None, None, None]
@@ -396,13 +401,15 @@ def test_a_two_second_run_has_null_tracking_figures_that_readers_cope_with(tmp_p
 
 
 def test_a_short_runs_junit_properties_carry_the_null_tilt(pytester: pytest.Pytester, plant_fmu2: Path) -> None:
-    pytester.makepyfile(test_short="""
+    pytester.makepyfile(
+        test_short="""
         import pytest
 
         @pytest.mark.rig_scenario("default", "rig.duration=1.5", "rig.telemetry=false")
         def test_short(rig_run):
             rig_run().signal("alpha").stays_within(0.01)
-    """)
+    """
+    )
     result = pytester.runpytest_subprocess("--junitxml=report.xml")
     result.assert_outcomes(passed=1)
     xml = (pytester.path / "report.xml").read_text()
@@ -479,8 +486,9 @@ def test_a_disk_that_fills_mid_run_ends_it_with_an_error_and_readable_files(tmp_
     the run ends there with status error, the CLI exits 4 naming the file and the reason, and
     every file is readable to its end."""
     folder = tmp_path / "full"
-    done = limited(LIMITED, "250000", "run", "default", "--duration", "5", "--out", str(folder), "--no-telemetry",
-                   "--quiet")  # fmt: skip
+    done = limited(
+        LIMITED, "250000", "run", "default", "--duration", "5", "--out", str(folder), "--no-telemetry", "--quiet"
+    )
     assert done.returncode == 4, done.stderr
     error = f"record: {folder / 'plant.csv'} could not be written: {TOO_LARGE}"
     assert f"the run could not be completed: {error}" in done.stderr
@@ -519,7 +527,12 @@ def test_a_disk_full_at_close_leaves_each_file_whole_and_says_the_summary_is_mis
     assert 0 < len(logged) < 3 * 2500, "the containers written whole; the one still buffered is lost"
     assert [m.timestamp for m in logged] == pytest.approx([(k // 3) * 1e-3 for k in range(len(logged))])
     assert [json.loads(line)["details"]["k"] for line in (folder / "events.jsonl").read_text().splitlines()] == [
-        0, 500, 1000, 1500, 2000]  # fmt: skip
+        0,
+        500,
+        1000,
+        1500,
+        2000,
+    ]
 
 
 def test_a_bus_log_that_fills_up_is_cut_back_to_its_last_whole_container(tmp_path: Path) -> None:
@@ -532,6 +545,9 @@ def test_a_bus_log_that_fills_up_is_cut_back_to_its_last_whole_container(tmp_pat
     logged = list(can.BLFReader(str(folder / "bus.blf")))
     assert 1000 < len(logged) < summary["sent"], "the whole containers, none of the half one"
     for k, msg in enumerate(logged):  # a prefix of what was sent, frame for frame
-        assert (msg.arbitration_id, bytes(msg.data), msg.timestamp) == (0x100 + k % 256, k.to_bytes(8, "little"),
-                                                                        pytest.approx(k * 1e-4))  # fmt: skip
+        assert (msg.arbitration_id, bytes(msg.data), msg.timestamp) == (
+            0x100 + k % 256,
+            k.to_bytes(8, "little"),
+            pytest.approx(k * 1e-4),
+        )
     assert json.loads((folder / "summary.json").read_text())["status"] == "error"

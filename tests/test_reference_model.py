@@ -68,8 +68,17 @@ def ode(params: Params, inputs: State, contact: str = "stick", slip_dir: float =
     def rhs(_t: float, y: np.ndarray) -> list[float]:
         s = dict(zip(Y_KEYS, y))
         a = rm.accelerations(params, s, inputs, contact, slip_dir)
-        return [a["x_dot"], a["y_dot"], s["omega"], s["alpha_dot"],
-                a["v_dot"], a["v_lat_dot"], a["omega_dot"], a["alpha_ddot"]]
+        return [
+            a["x_dot"],
+            a["y_dot"],
+            s["omega"],
+            s["alpha_dot"],
+            a["v_dot"],
+            a["v_lat_dot"],
+            a["omega_dot"],
+            a["alpha_ddot"],
+        ]
+
     return rhs
 
 
@@ -89,8 +98,14 @@ def power_in(params: Params, state: State, inputs: State, acc: Mapping[str, floa
 
 def energy_rate(params: Params, state: State, acc: Mapping[str, float], eps: float = 1e-6) -> float:
     """dE/dt as a central difference of the energy along the exact state derivative."""
-    rate = {"theta": state["omega"], "alpha": state["alpha_dot"], "v": acc["v_dot"],
-            "v_lat": acc["v_lat_dot"], "omega": acc["omega_dot"], "alpha_dot": acc["alpha_ddot"]}
+    rate = {
+        "theta": state["omega"],
+        "alpha": state["alpha_dot"],
+        "v": acc["v_dot"],
+        "v_lat": acc["v_lat_dot"],
+        "omega": acc["omega_dot"],
+        "alpha_dot": acc["alpha_ddot"],
+    }
     ahead = {key: state[key] + eps * rate[key] for key in rate}
     behind = {key: state[key] - eps * rate[key] for key in rate}
     return (rm.energy(params, ahead) - rm.energy(params, behind)) / (2 * eps)
@@ -173,17 +188,22 @@ def test_mirror_symmetry(contact: str) -> None:
         slip_dir = float(np.sign(state["v_lat"]))
         mirrored_state = {**state, "theta": -state["theta"], "omega": -state["omega"], "v_lat": -state["v_lat"]}
         mirrored_inputs = {
-            "tau_L": inputs["tau_R"], "tau_R": inputs["tau_L"],
-            "F_dist_L": inputs["F_dist_R"], "F_dist_R": inputs["F_dist_L"],
-            "tau_dist_pitch": inputs["tau_dist_pitch"], "F_dist_lat": -inputs["F_dist_lat"],
+            "tau_L": inputs["tau_R"],
+            "tau_R": inputs["tau_L"],
+            "F_dist_L": inputs["F_dist_R"],
+            "F_dist_R": inputs["F_dist_L"],
+            "tau_dist_pitch": inputs["tau_dist_pitch"],
+            "F_dist_lat": -inputs["F_dist_lat"],
         }
         a = rm.accelerations(params, state, inputs, contact, slip_dir)
         b = rm.accelerations(params, mirrored_state, mirrored_inputs, contact, -slip_dir)
         expected = {
             **{key: a[key] for key in ("v_dot", "alpha_ddot", "x_dot", "F_normal")},
             **{key: -a[key] for key in ("v_lat_dot", "omega_dot", "y_dot", "F_lat")},
-            "phi_dot_L": a["phi_dot_R"], "phi_dot_R": a["phi_dot_L"],
-            "F_long_L": a["F_long_R"], "F_long_R": a["F_long_L"],
+            "phi_dot_L": a["phi_dot_R"],
+            "phi_dot_R": a["phi_dot_L"],
+            "F_long_L": a["F_long_R"],
+            "F_long_R": a["F_long_L"],
         }
         for key, value in expected.items():
             assert b[key] == pytest.approx(value, abs=1e-9), key
@@ -216,8 +236,11 @@ def test_newton_whole_vehicle(contact: str) -> None:
         f_com = to_heading @ rm.imu(params, state, acc, params["l_com"])[1]
         f_axle = to_heading @ rm.imu(params, state, acc, 0.0)[1]
         total = params["m_body"] * f_com + (params["m_chassis"] + 2 * params["m_wheel"]) * f_axle
-        forces = [acc["F_long_L"] + acc["F_long_R"] + inputs["F_dist_L"] + inputs["F_dist_R"],
-                  acc["F_lat"] + inputs["F_dist_lat"], acc["F_normal"]]
+        forces = [
+            acc["F_long_L"] + acc["F_long_R"] + inputs["F_dist_L"] + inputs["F_dist_R"],
+            acc["F_lat"] + inputs["F_dist_lat"],
+            acc["F_normal"],
+        ]
         np.testing.assert_allclose(total, forces, atol=1e-9)
 
 
@@ -240,8 +263,9 @@ def test_linearisation_matches_finite_differences(reaction: bool) -> None:
 
     def deriv(state: State, inputs: State) -> np.ndarray:
         a = rm.accelerations(params, state, inputs)
-        return np.array([a["x_dot"], a["y_dot"], state["omega"], state["alpha_dot"],
-                         a["v_dot"], a["omega_dot"], a["alpha_ddot"]])
+        return np.array(
+            [a["x_dot"], a["y_dot"], state["omega"], state["alpha_dot"], a["v_dot"], a["omega_dot"], a["alpha_ddot"]]
+        )
 
     eps = 1e-6
     for j, key in enumerate(rm.LIN_STATE_FULL):
@@ -286,9 +310,17 @@ def _note_terms(p: Mapping[str, float | bool], s: Mapping[str, float]) -> dict[s
         "m11": m + p["m_chassis"] + 2 * p["m_wheel"] + 2 * p["I_wheel"] / r**2,
         "mt": m + p["m_chassis"] + 2 * p["m_wheel"],
         "dI": di,
-        "Ith": p["I_body_yaw"] + p["I_chassis_yaw"] + 2 * p["I_wheel_diam"]
-        + 2 * (p["m_wheel"] + p["I_wheel"] / r**2) * b**2 + di * sa**2,
-        "J": p["I_body_pitch"] + m * l**2, "ml": m * l, "s": sa, "c": ca, "b": b, "r": r,
+        "Ith": p["I_body_yaw"]
+        + p["I_chassis_yaw"]
+        + 2 * p["I_wheel_diam"]
+        + 2 * (p["m_wheel"] + p["I_wheel"] / r**2) * b**2
+        + di * sa**2,
+        "J": p["I_body_pitch"] + m * l**2,
+        "ml": m * l,
+        "s": sa,
+        "c": ca,
+        "b": b,
+        "r": r,
         "k": 1.0 if p["reaction_torque"] else 0.0,
     }
 
@@ -306,14 +338,21 @@ def note_stick(p: Params, s: State, u: State, bearing_fix: bool = False) -> dict
         extra_pitch = (1 - k) * p["b_bearing"] * (rel_l + rel_r)  # bearing reaction acts even when k = 0
     ts = tl + tr
     mat = np.array([[t["m11"], 0, ml * ca], [0, t["Ith"], 0], [ml * ca, 0, t["J"]]])
-    rhs = np.array([
-        ts / r + u["F_dist_L"] + u["F_dist_R"] + ml * sa * (ad**2 + om**2),
-        (b / r) * (tr - tl) + b * (u["F_dist_R"] - u["F_dist_L"]) - ml * sa * v * om - 2 * t["dI"] * sa * ca * ad * om,
-        -k * ts + u["tau_dist_pitch"] + t["dI"] * sa * ca * om**2 + ml * p["g"] * sa + extra_pitch,
-    ])
+    rhs = np.array(
+        [
+            ts / r + u["F_dist_L"] + u["F_dist_R"] + ml * sa * (ad**2 + om**2),
+            (b / r) * (tr - tl)
+            + b * (u["F_dist_R"] - u["F_dist_L"])
+            - ml * sa * v * om
+            - 2 * t["dI"] * sa * ca * ad * om,
+            -k * ts + u["tau_dist_pitch"] + t["dI"] * sa * ca * om**2 + ml * p["g"] * sa + extra_pitch,
+        ]
+    )
     vd, omd, add = np.linalg.solve(mat, rhs)
     return {
-        "v_dot": vd, "omega_dot": omd, "alpha_ddot": add,
+        "v_dot": vd,
+        "omega_dot": omd,
+        "alpha_ddot": add,
         "F_lat": t["mt"] * v * om + ml * (sa * omd + 2 * ca * ad * om) - u["F_dist_lat"],
         "F_normal": t["mt"] * p["g"] - ml * (sa * add + ca * ad**2),
     }
@@ -325,23 +364,35 @@ def note_slip(p: Params, s: State, u: State, slip_dir: float) -> dict[str, float
     ml, sa, ca, b, r, k, mt = t["ml"], t["s"], t["c"], t["b"], t["r"], t["k"], t["mt"]
     v, vl, om, ad = s["v"], s["v_lat"], s["omega"], s["alpha_dot"]
     ts, mu = u["tau_L"] + u["tau_R"], p["mu_kinetic"] * slip_dir
-    mat = np.array([
-        [t["m11"], 0, 0, ml * ca],
-        [0, mt, ml * sa, -mu * ml * sa],
-        [0, ml * sa, t["Ith"], 0],
-        [ml * ca, 0, 0, t["J"]],
-    ])
-    rhs = np.array([
-        ts / r + u["F_dist_L"] + u["F_dist_R"] + mt * vl * om + ml * sa * (ad**2 + om**2),
-        -mu * (mt * p["g"] - ml * ca * ad**2) + u["F_dist_lat"] - mt * v * om - 2 * ml * ca * ad * om,
-        (b / r) * (u["tau_R"] - u["tau_L"]) + b * (u["F_dist_R"] - u["F_dist_L"]) - ml * sa * v * om
-        - 2 * t["dI"] * sa * ca * ad * om,
-        -k * ts + u["tau_dist_pitch"] + ml * p["g"] * sa + t["dI"] * sa * ca * om**2 + ml * ca * vl * om,
-    ])
+    mat = np.array(
+        [
+            [t["m11"], 0, 0, ml * ca],
+            [0, mt, ml * sa, -mu * ml * sa],
+            [0, ml * sa, t["Ith"], 0],
+            [ml * ca, 0, 0, t["J"]],
+        ]
+    )
+    rhs = np.array(
+        [
+            ts / r + u["F_dist_L"] + u["F_dist_R"] + mt * vl * om + ml * sa * (ad**2 + om**2),
+            -mu * (mt * p["g"] - ml * ca * ad**2) + u["F_dist_lat"] - mt * v * om - 2 * ml * ca * ad * om,
+            (b / r) * (u["tau_R"] - u["tau_L"])
+            + b * (u["F_dist_R"] - u["F_dist_L"])
+            - ml * sa * v * om
+            - 2 * t["dI"] * sa * ca * ad * om,
+            -k * ts + u["tau_dist_pitch"] + ml * p["g"] * sa + t["dI"] * sa * ca * om**2 + ml * ca * vl * om,
+        ]
+    )
     vd, vld, omd, add = np.linalg.solve(mat, rhs)
     f_normal = mt * p["g"] - ml * (sa * add + ca * ad**2)
-    return {"v_dot": vd, "v_lat_dot": vld, "omega_dot": omd, "alpha_ddot": add,
-            "F_lat": -mu * f_normal, "F_normal": f_normal}
+    return {
+        "v_dot": vd,
+        "v_lat_dot": vld,
+        "omega_dot": omd,
+        "alpha_ddot": add,
+        "F_lat": -mu * f_normal,
+        "F_normal": f_normal,
+    }
 
 
 def note_imu(p: Params, s: State, a: Mapping[str, float], h: float) -> tuple[np.ndarray, np.ndarray]:
@@ -351,8 +402,7 @@ def note_imu(p: Params, s: State, a: Mapping[str, float], h: float) -> tuple[np.
     ay = a["v_lat_dot"] + v * om + 2 * h * om * ad * ca + h * a["omega_dot"] * sa
     az = -h * a["alpha_ddot"] * sa - h * ad**2 * ca
     fx, fy, fz = ax, ay, az + p["g"]
-    return (np.array([-om * sa, ad, om * ca]),
-            np.array([ca * fx - sa * fz, fy, sa * fx + ca * fz]))
+    return (np.array([-om * sa, ad, om * ca]), np.array([ca * fx - sa * fz, fy, sa * fx + ca * fz]))
 
 
 def note_energy(p: Params, s: State, cross_term: bool) -> float:
@@ -370,13 +420,18 @@ def note_skew_residual(p: Params, s: State) -> float:
     ml, sa, ca, di = t["ml"], t["s"], t["c"], t["dI"]
     om, ad = s["omega"], s["alpha_dot"]
     m1_dot = np.array([[0, 0, -ml * sa * ad], [0, 2 * di * sa * ca * ad, 0], [-ml * sa * ad, 0, 0]])
-    v1 = np.array([[0, -ml * sa * om, -ml * sa * ad],
-                   [ml * sa * om, di * sa * ca * ad, di * sa * ca * om],
-                   [0, -di * sa * ca * om, 0]])
+    v1 = np.array(
+        [
+            [0, -ml * sa * om, -ml * sa * ad],
+            [ml * sa * om, di * sa * ca * ad, di * sa * ca * om],
+            [0, -di * sa * ca * om, 0],
+        ]
+    )
     n = m1_dot - 2 * v1
     z = np.array([s["v"], om, ad])
-    coriolis = np.array([-ml * sa * (ad**2 + om**2), ml * sa * s["v"] * om + 2 * di * sa * ca * ad * om,
-                         -di * sa * ca * om**2])
+    coriolis = np.array(
+        [-ml * sa * (ad**2 + om**2), ml * sa * s["v"] * om + 2 * di * sa * ca * ad * om, -di * sa * ca * om**2]
+    )
     return max(np.max(np.abs(n + n.T)), np.max(np.abs(v1 @ z - coriolis)))
 
 
@@ -399,24 +454,36 @@ def _four_coordinate_model(spin_as: str) -> Callable:
     th, al = q[2], q[3]
     m, l, r, b = p["m_body"], p["l_com"], p["r_wheel"], p["track"] / 2
     c, s = sp.cos(th), sp.sin(th)
-    com_vel = sp.Matrix([qd[0] + l * (sp.cos(al) * c * qd[3] - sp.sin(al) * s * qd[2]),
-                         qd[1] + l * (sp.cos(al) * s * qd[3] + sp.sin(al) * c * qd[2]),
-                         -l * sp.sin(al) * qd[3]])
+    com_vel = sp.Matrix(
+        [
+            qd[0] + l * (sp.cos(al) * c * qd[3] - sp.sin(al) * s * qd[2]),
+            qd[1] + l * (sp.cos(al) * s * qd[3] + sp.sin(al) * c * qd[2]),
+            -l * sp.sin(al) * qd[3],
+        ]
+    )
     w = [-qd[2] * sp.sin(al), qd[3], qd[2] * sp.cos(al)]
     fwd = qd[0] * c + qd[1] * s
     spin_speed2 = qd[0] ** 2 + qd[1] ** 2 if spin_as == "isotropic" else fwd**2
-    kin = (m * com_vel.dot(com_vel) / 2
-           + (p["I_body_roll"] * w[0] ** 2 + p["I_body_pitch"] * w[1] ** 2 + p["I_body_yaw"] * w[2] ** 2) / 2
-           + (p["m_chassis"] + 2 * p["m_wheel"]) * (qd[0] ** 2 + qd[1] ** 2) / 2
-           + (p["m_wheel"] * b**2 + p["I_wheel_diam"] + p["I_chassis_yaw"] / 2) * qd[2] ** 2
-           + p["I_wheel"] / r**2 * (spin_speed2 + b**2 * qd[2] ** 2))
+    kin = (
+        m * com_vel.dot(com_vel) / 2
+        + (p["I_body_roll"] * w[0] ** 2 + p["I_body_pitch"] * w[1] ** 2 + p["I_body_yaw"] * w[2] ** 2) / 2
+        + (p["m_chassis"] + 2 * p["m_wheel"]) * (qd[0] ** 2 + qd[1] ** 2) / 2
+        + (p["m_wheel"] * b**2 + p["I_wheel_diam"] + p["I_chassis_yaw"] / 2) * qd[2] ** 2
+        + p["I_wheel"] / r**2 * (spin_speed2 + b**2 * qd[2] ** 2)
+    )
     pot = m * p["g"] * l * sp.cos(al)
     mom = sp.Matrix([kin]).jacobian(qd).T
     mass = mom.jacobian(qd)
     bias = mom.jacobian(q) * qd - sp.Matrix([kin]).jacobian(q).T + sp.Matrix([pot]).jacobian(q).T
     k = p["reaction_torque"]
-    cols = [sp.Matrix([c / r, s / r, -b / r, -k]), sp.Matrix([c / r, s / r, b / r, -k]),
-            sp.Matrix([c, s, -b, 0]), sp.Matrix([c, s, b, 0]), sp.Matrix([0, 0, 0, 1]), sp.Matrix([-s, c, 0, 0])]
+    cols = [
+        sp.Matrix([c / r, s / r, -b / r, -k]),
+        sp.Matrix([c / r, s / r, b / r, -k]),
+        sp.Matrix([c, s, -b, 0]),
+        sp.Matrix([c, s, b, 0]),
+        sp.Matrix([0, 0, 0, 1]),
+        sp.Matrix([-s, c, 0, 0]),
+    ]
     forces = sum((col * ui for col, ui in zip(cols, u)), sp.zeros(4, 1))
     jrow = sp.Matrix([[-s, c, 0, 0]])
     jdot_qd = (jrow * qd).jacobian(q) * qd
@@ -461,8 +528,10 @@ def compare_with_design_note(n: int = 200, seed: int = 0) -> dict[str, float]:
         record("stick F_normal", ref["F_normal"] - note["F_normal"])
         ref_b = rm.accelerations(params, state, inputs)
         note_b = note_stick(params, state, inputs, bearing_fix=True)
-        record("stick with bearing (tau_i - b_bearing phi_rel_i)",
-               max(abs(ref_b[key] - note_b[key]) for key in ("v_dot", "omega_dot", "alpha_ddot")))
+        record(
+            "stick with bearing (tau_i - b_bearing phi_rel_i)",
+            max(abs(ref_b[key] - note_b[key]) for key in ("v_dot", "omega_dot", "alpha_ddot")),
+        )
 
         slip_dir = float(rng.choice([-1.0, 0.0, 1.0]))
         ref_s = rm.accelerations(no_bearing, slip_state, inputs, "slip", slip_dir)
@@ -477,10 +546,14 @@ def compare_with_design_note(n: int = 200, seed: int = 0) -> dict[str, float]:
             record(f"IMU accelerometer ({label})", spec - spec_n)
 
         record("energy, stick", rm.energy(params, state) - note_energy(params, state, cross_term=False))
-        record("energy, slip, note as written (+1/2 mt v_lat^2)",
-               rm.energy(params, slip_state) - note_energy(params, slip_state, cross_term=False))
-        record("energy, slip, with + m l sin(a) v_lat omega",
-               rm.energy(params, slip_state) - note_energy(params, slip_state, cross_term=True))
+        record(
+            "energy, slip, note as written (+1/2 mt v_lat^2)",
+            rm.energy(params, slip_state) - note_energy(params, slip_state, cross_term=False),
+        )
+        record(
+            "energy, slip, with + m l sin(a) v_lat omega",
+            rm.energy(params, slip_state) - note_energy(params, slip_state, cross_term=True),
+        )
         record("M1' - 2 V1 skew, V1 z = Coriolis", note_skew_residual(params, state))
 
         if i < 50:  # the 4-coordinate model is slower: 50 samples
@@ -497,11 +570,24 @@ def _comparison() -> dict[str, float]:
 
 
 AGREEING = [
-    "stick E1-E3 v_dot", "stick E1-E3 omega_dot", "stick E1-E3 alpha_ddot", "stick F_lat", "stick F_normal",
+    "stick E1-E3 v_dot",
+    "stick E1-E3 omega_dot",
+    "stick E1-E3 alpha_ddot",
+    "stick F_lat",
+    "stick F_normal",
     "stick with bearing (tau_i - b_bearing phi_rel_i)",
-    "slip 4x4 v_dot", "slip 4x4 v_lat_dot", "slip 4x4 omega_dot", "slip 4x4 alpha_ddot", "slip 4x4 F_lat",
-    "slip 4x4 F_normal", "IMU gyro (stick)", "IMU accelerometer (stick)", "IMU gyro (slip)",
-    "IMU accelerometer (slip)", "energy, stick", "energy, slip, with + m l sin(a) v_lat omega",
+    "slip 4x4 v_dot",
+    "slip 4x4 v_lat_dot",
+    "slip 4x4 omega_dot",
+    "slip 4x4 alpha_ddot",
+    "slip 4x4 F_lat",
+    "slip 4x4 F_normal",
+    "IMU gyro (stick)",
+    "IMU accelerometer (stick)",
+    "IMU gyro (slip)",
+    "IMU accelerometer (slip)",
+    "energy, stick",
+    "energy, slip, with + m l sin(a) v_lat omega",
     "M1' - 2 V1 skew, V1 z = Coriolis",
     "4-coord multiplier (isotropic spin) - (F_lat + 2Iw/r^2 v omega)",
     "4-coord multiplier (heading spin) - (F_lat + 2Iw/r^2 v omega)",

@@ -87,8 +87,9 @@ def test_every_time_panel_shades_every_fault_window_and_names_it_once(faulted) -
     legends = [leg for ax in fig.axes for leg in ax.findobj(lambda a: a.get_gid() == "faults")]
     assert len(legends) == 1, "named once, for the whole figure"
     assert [t.get_text() for t in legends[0].get_texts()] == [f"fault {f['fault']}" for f in faults]
-    assert all(not ax.get_legend() or not any("fault" in t.get_text() for t in ax.get_legend().get_texts())
-               for ax in fig.axes), "no panel names them again"  # fmt: skip
+    assert all(
+        not ax.get_legend() or not any("fault" in t.get_text() for t in ax.get_legend().get_texts()) for ax in fig.axes
+    ), "no panel names them again"
 
 
 def test_a_heading_that_never_turns_is_drawn_flat_not_as_round_off(faulted) -> None:

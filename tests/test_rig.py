@@ -26,6 +26,8 @@ from rig.record.metrics import Metrics
 from rig.record.writer import RunRecord
 from rig.scenario import load_scenario
 
+pytestmark = pytest.mark.xdist_group("rig-default-run")  # one worker: the minute-long default_run is made once
+
 TAU = 2 * math.pi
 
 
@@ -114,8 +116,10 @@ def test_default_scenario_balances_and_tracks_for_a_minute(default_run):
 
 
 def test_tilt_step_is_recovered(tmp_path, plant_fmu2):
-    s = load_scenario("default", ["rig.duration=6", "reference.steps=[]", "disturbance=[]",
-                                  "reference.tilt_step={t = 1.0, alpha = 0.05}"])  # fmt: skip
+    s = load_scenario(
+        "default",
+        ["rig.duration=6", "reference.steps=[]", "disturbance=[]", "reference.tilt_step={t = 1.0, alpha = 0.05}"],
+    )
     r = run_scenario(s, out=tmp_path / "tilt")
     plant = read_plant(r.folder)
     after = plant["time"] > 1.0
@@ -160,19 +164,25 @@ def external_node(bus: can.BusABC, stop: threading.Event, arm: bool, torque: flo
         if arm and not armed:  # on the first sample: the rig is there to hear it
             armed = True
             for axis in (8, 9):
-                for name, values in (("Clear_Errors", {"Identify": 0}),
-                                     ("Set_Controller_Mode", {"Control_Mode": 1, "Input_Mode": 1}),
-                                     ("Set_Axis_State", {"Axis_Requested_State": 8})):  # fmt: skip
+                for name, values in (
+                    ("Clear_Errors", {"Identify": 0}),
+                    ("Set_Controller_Mode", {"Control_Mode": 1, "Input_Mode": 1}),
+                    ("Set_Axis_State", {"Axis_Requested_State": 8}),
+                ):
                     m = msg(f"Axis{axis}_{name}")
                     bus.send(can.Message(arbitration_id=m.frame_id, data=m.encode(values), is_extended_id=False))
         if junk:
             bus.send(can.Message(arbitration_id=0x7A1, data=b"\x01\x02", is_extended_id=False))  # unknown ID
-            bus.send(can.Message(arbitration_id=msg("Axis8_Set_Input_Torque").frame_id, data=b"\x00\x00",
-                                 is_extended_id=False))  # wrong DLC # fmt: skip
+            bus.send(
+                can.Message(
+                    arbitration_id=msg("Axis8_Set_Input_Torque").frame_id, data=b"\x00\x00", is_extended_id=False
+                )
+            )  # wrong DLC
         for axis, value in ((8, torque), (9, float("nan") if junk else torque)):
             m = msg(f"Axis{axis}_Set_Input_Torque")
-            bus.send(can.Message(arbitration_id=m.frame_id, data=m.encode({"Input_Torque": value}),
-                                 is_extended_id=False))  # fmt: skip
+            bus.send(
+                can.Message(arbitration_id=m.frame_id, data=m.encode({"Input_Torque": value}), is_extended_id=False)
+            )
 
 
 def run_with_external(tmp_path: Path, name: str, overrides: list[str], **node_kw) -> tuple[dict, Path]:
@@ -218,8 +228,10 @@ def test_same_seed_same_run(tmp_path, plant_fmu2):
     a = run_scenario(s, out=tmp_path / "a")
     b = run_scenario(s, out=tmp_path / "b")
     assert (a.folder / "plant.csv").read_bytes() == (b.folder / "plant.csv").read_bytes()
-    frames = [[(m.timestamp, m.arbitration_id, bytes(m.data)) for m in can.BLFReader(str(r.folder / "bus.blf"))]
-              for r in (a, b)]  # fmt: skip
+    frames = [
+        [(m.timestamp, m.arbitration_id, bytes(m.data)) for m in can.BLFReader(str(r.folder / "bus.blf"))]
+        for r in (a, b)
+    ]
     assert frames[0] == frames[1] and len(frames[0]) > 10_000
     wall_clock = {"wall_time", "real_time_factor", "started_utc", "folder", "telemetry"}
     sa, sb = ({k: v for k, v in r.summary.items() if k not in wall_clock} for r in (a, b))
@@ -265,8 +277,12 @@ def test_a_bus_that_disappears_ends_the_run_with_a_complete_record(tmp_path, pla
 
 def test_ctrl_c_leaves_a_readable_record(tmp_path, plant_fmu2):
     out = tmp_path / "interrupted"
-    proc = subprocess.Popen([sys.executable, "-m", "rig.cli", "run", "--duration", "600", "--out", str(out), "--quiet"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "rig.cli", "run", "--duration", "600", "--out", str(out), "--quiet"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     deadline = time.monotonic() + 60
     while not (out / "plant.csv").exists() or (out / "plant.csv").stat().st_size < 100_000:
         assert time.monotonic() < deadline and proc.poll() is None

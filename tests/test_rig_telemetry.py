@@ -17,6 +17,8 @@ from rig.loop.run import run_scenario
 from rig.scenario import load_scenario
 from rig.telemetry import TelemetryConfig
 
+pytestmark = pytest.mark.xdist_group("zenoh")  # one worker for the real-time Zenoh process tests: one at a time
+
 BASE_PORT = 27447  # away from the default 7447 and from tests/test_telemetry.py's range
 WALL_CLOCK = {"wall_time", "real_time_factor", "started_utc", "folder", "telemetry"}
 
@@ -33,13 +35,16 @@ def plain_session(listen: list[str] = (), connect: list[str] = (), mode: str = "
 
 def collect(session: zenoh.Session, rig_id: str) -> list[tuple[str, dict]]:
     samples: list[tuple[str, dict]] = []
-    session.declare_subscriber(f"wiprig/{rig_id}/**", lambda s: samples.append((str(s.key_expr), json.loads(s.payload.to_bytes()))))
+    session.declare_subscriber(
+        f"wiprig/{rig_id}/**", lambda s: samples.append((str(s.key_expr), json.loads(s.payload.to_bytes())))
+    )
     return samples
 
 
 def wiprig_run(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "rig.cli", "run", "--quiet", *args], capture_output=True, text=True,
-                          timeout=300)  # fmt: skip
+    return subprocess.run(
+        [sys.executable, "-m", "rig.cli", "run", "--quiet", *args], capture_output=True, text=True, timeout=300
+    )
 
 
 def check_run_seen(samples: list[tuple[str, dict]], rig_id: str, duration: float) -> None:
@@ -65,8 +70,18 @@ def test_a_plain_subscriber_in_another_process_sees_the_whole_run(plant_fmu2, tm
     port = BASE_PORT
     with plain_session(listen=[f"tcp/127.0.0.1:{port}"]) as sub:
         samples = collect(sub, "hil1")
-        r = wiprig_run("--duration", "3", "--out", str(tmp_path / "run"), "--rig-id", "hil1",
-                       "--zenoh-listen", f"tcp/127.0.0.1:{port + 1}", "--zenoh-connect", f"tcp/127.0.0.1:{port}")  # fmt: skip
+        r = wiprig_run(
+            "--duration",
+            "3",
+            "--out",
+            str(tmp_path / "run"),
+            "--rig-id",
+            "hil1",
+            "--zenoh-listen",
+            f"tcp/127.0.0.1:{port + 1}",
+            "--zenoh-connect",
+            f"tcp/127.0.0.1:{port}",
+        )
         assert r.returncode == 0, r.stderr
         time.sleep(0.5)
     assert f"tcp/127.0.0.1:{port + 1}" in r.stdout, "the endpoint used is printed"
@@ -96,13 +111,22 @@ def test_the_same_through_two_routers(plant_fmu2, tmp_path):
         routers.append(subprocess.Popen([sys.executable, "-c", ROUTER, b_ep, a_ep], stdout=subprocess.PIPE, text=True))
         assert routers[1].stdout.readline().strip() == "up"
         config = tmp_path / "client.json5"
-        config.write_text(json.dumps({"mode": "client", "connect": {"endpoints": [a_ep]},
-                                      "listen": {"endpoints": []}, "scouting": {"multicast": {"enabled": False}}}))  # fmt: skip
+        config.write_text(
+            json.dumps(
+                {
+                    "mode": "client",
+                    "connect": {"endpoints": [a_ep]},
+                    "listen": {"endpoints": []},
+                    "scouting": {"multicast": {"enabled": False}},
+                }
+            )
+        )
         with plain_session(connect=[b_ep], mode="client") as sub:
             samples = collect(sub, "hil2")
             time.sleep(0.5)
-            r = wiprig_run("--duration", "3", "--out", str(tmp_path / "run"), "--rig-id", "hil2",
-                           "--zenoh-config", str(config))  # fmt: skip
+            r = wiprig_run(
+                "--duration", "3", "--out", str(tmp_path / "run"), "--rig-id", "hil2", "--zenoh-config", str(config)
+            )
             assert r.returncode == 0, r.stderr
             time.sleep(0.5)
         check_run_seen(samples, "hil2", 3.0)
@@ -126,8 +150,9 @@ SLOW_SUBSCRIBER = textwrap.dedent("""
 
 def test_telemetry_changes_nothing_about_the_run(plant_fmu2, tmp_path):
     s = load_scenario("default", ["rig.duration=4", "rig.seed=3"])
-    off = run_scenario(load_scenario("default", ["rig.duration=4", "rig.seed=3", "rig.telemetry=false"]),
-                       out=tmp_path / "off")  # fmt: skip
+    off = run_scenario(
+        load_scenario("default", ["rig.duration=4", "rig.seed=3", "rig.telemetry=false"]), out=tmp_path / "off"
+    )
     slow_ep = f"tcp/127.0.0.1:{BASE_PORT + 20}"
     slow = subprocess.Popen([sys.executable, "-c", SLOW_SUBSCRIBER, slow_ep], stdout=subprocess.PIPE, text=True)
     try:
@@ -145,7 +170,9 @@ def test_telemetry_changes_nothing_about_the_run(plant_fmu2, tmp_path):
     for name, r in results.items():
         assert {k: v for k, v in r.summary.items() if k not in WALL_CLOCK} == base, name
         assert (r.folder / "plant.csv").read_bytes() == (off.folder / "plant.csv").read_bytes(), name
-        assert r.summary["telemetry"]["enabled"] and r.summary["telemetry"]["published"]["plant"] == pytest.approx(400, abs=1)
+        assert r.summary["telemetry"]["enabled"] and r.summary["telemetry"]["published"]["plant"] == pytest.approx(
+            400, abs=1
+        )
 
 
 def test_no_default_sends_beyond_loopback():
@@ -154,4 +181,11 @@ def test_no_default_sends_beyond_loopback():
     resolved = config_json(TelemetryConfig())
     assert resolved["scouting"]["multicast"]["enabled"] is False
     assert config_endpoints(resolved) == ["tcp/127.0.0.1:7447"]
-    assert Path(__file__).parent.joinpath("..", "rig", "scenario", "library", "default.toml").resolve().read_text().count("telemetry = true") == 1
+    assert (
+        Path(__file__)
+        .parent.joinpath("..", "rig", "scenario", "library", "default.toml")
+        .resolve()
+        .read_text()
+        .count("telemetry = true")
+        == 1
+    )

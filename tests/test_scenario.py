@@ -109,11 +109,26 @@ def test_every_error_is_reported_in_one_line() -> None:
 @pytest.mark.parametrize(
     ("table", "expected"),
     [
-        ('{input = "F_dist_L", kind = "sine", amplitude = 1.0}', "disturbance.0.frequency_hz: required by a sine disturbance"),
-        ('{input = "F_dist_L", kind = "step", amplitude = 1.0, t_end = 3.0}', "disturbance.0.t_end: not used by a step disturbance"),
-        ('{input = "F_dist_L", kind = "pulse", amplitude = 1.0}', "disturbance.0.t_end: required by a pulse disturbance"),
-        ('{input = "F_dist_L", kind = "constant", amplitude = 1.0, phase = 1.0}', "disturbance.0.phase: not used by a constant"),
-        ('{input = "F_dist_L", kind = "pulse", amplitude = 1.0, t_start = 2.0, t_end = 1.0}', "disturbance.0.t_end: must be after"),
+        (
+            '{input = "F_dist_L", kind = "sine", amplitude = 1.0}',
+            "disturbance.0.frequency_hz: required by a sine disturbance",
+        ),
+        (
+            '{input = "F_dist_L", kind = "step", amplitude = 1.0, t_end = 3.0}',
+            "disturbance.0.t_end: not used by a step disturbance",
+        ),
+        (
+            '{input = "F_dist_L", kind = "pulse", amplitude = 1.0}',
+            "disturbance.0.t_end: required by a pulse disturbance",
+        ),
+        (
+            '{input = "F_dist_L", kind = "constant", amplitude = 1.0, phase = 1.0}',
+            "disturbance.0.phase: not used by a constant",
+        ),
+        (
+            '{input = "F_dist_L", kind = "pulse", amplitude = 1.0, t_start = 2.0, t_end = 1.0}',
+            "disturbance.0.t_end: must be after",
+        ),
         ('{input = "tau_X", kind = "constant", amplitude = 1.0}', "disturbance.0.input: 'tau_X' is not an FMU input"),
         ('{input = "F_dist_L", kind = "ramp", amplitude = 1.0}', "disturbance.0.kind: Input should be"),
     ],
@@ -263,7 +278,11 @@ def test_disturbances_of_every_kind(tmp_path: Path) -> None:
     assert at(1.0) == pytest.approx({"F_dist_L": 3.5, "F_dist_lat": 0.5, "tau_dist_pitch": 3.0 * math.sin(0.5)})
     t = 2.05
     assert at(t) == pytest.approx(
-        {"F_dist_L": 3.5, "F_dist_lat": 0.5 - 30.0, "tau_dist_pitch": 3.0 * math.sin(2 * math.pi * 0.25 * (t - 1.0) + 0.5)}
+        {
+            "F_dist_L": 3.5,
+            "F_dist_lat": 0.5 - 30.0,
+            "tau_dist_pitch": 3.0 * math.sin(2 * math.pi * 0.25 * (t - 1.0) + 0.5),
+        }
     )
     assert at(2.1)["F_dist_lat"] == 0.5  # the pulse ends at t_end
     assert "tau_dist_pitch" not in at(5.0)  # so does the sine

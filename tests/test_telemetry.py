@@ -39,6 +39,8 @@ from rig.telemetry import (
     resolve_endpoint,
 )
 
+pytestmark = pytest.mark.xdist_group("zenoh")  # one worker for the real-time Zenoh process tests: one at a time
+
 ROOT = Path(__file__).resolve().parents[1]
 SCHEMAS = ROOT / "docs" / "telemetry-schema"
 SCENARIO = 'name = "telemetry-test"\ndescription = "synthetic run"\n\n[rig]\nmode = "lockstep"\nduration = 2.0\n'
@@ -210,8 +212,15 @@ ROUTER = textwrap.dedent(
 
 
 def _spawn(script: str, args: dict[str, Any], stdin: Any = subprocess.DEVNULL) -> subprocess.Popen[str]:
-    return subprocess.Popen([sys.executable, "-c", script, json.dumps(args)], cwd=ROOT, env=ENV, text=True,
-                            stdin=stdin, stdout=subprocess.PIPE, stderr=subprocess.PIPE)  # fmt: skip
+    return subprocess.Popen(
+        [sys.executable, "-c", script, json.dumps(args)],
+        cwd=ROOT,
+        env=ENV,
+        text=True,
+        stdin=stdin,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
 
 
 def _line(proc: subprocess.Popen[str], prefix: str, timeout: float = 20.0) -> str:
@@ -255,18 +264,29 @@ def schemas() -> dict[str, Any]:
 # -- the synthetic run, checked from a plain subscriber ---------------------------------------
 
 
-def _run(tmp_path: Path, rig: str, pub_cfg: dict[str, Any], sub_connect: list[str] | None,
-         sub_mode: str = "peer") -> tuple[dict[str, Any], dict[str, Any], list[str]]:  # fmt: skip
+def _run(
+    tmp_path: Path, rig: str, pub_cfg: dict[str, Any], sub_connect: list[str] | None, sub_mode: str = "peer"
+) -> tuple[dict[str, Any], dict[str, Any], list[str]]:
     """Start the publisher, then the plain subscriber; returns (subscriber result, publisher stats, endpoints)."""
     out = tmp_path / f"{rig}.json"
-    pub = _spawn(PUBLISHER, {"cfg": pub_cfg, "rig": rig, "scenario": SCENARIO, "wait": 30, "steps": RUN_STEPS,
-                             "controller_every": CONTROLLER_EVERY})  # fmt: skip
+    pub = _spawn(
+        PUBLISHER,
+        {
+            "cfg": pub_cfg,
+            "rig": rig,
+            "scenario": SCENARIO,
+            "wait": 30,
+            "steps": RUN_STEPS,
+            "controller_every": CONTROLLER_EVERY,
+        },
+    )
     sub = None
     try:
         endpoints = json.loads(_line(pub, "ENDPOINTS "))
         connect = sub_connect if sub_connect is not None else endpoints
-        sub = _spawn(PLAIN_SUBSCRIBER, {"connect": connect, "mode": sub_mode, "rig": rig, "out": str(out),
-                                        "timeout": 30})  # fmt: skip
+        sub = _spawn(
+            PLAIN_SUBSCRIBER, {"connect": connect, "mode": sub_mode, "rig": rig, "out": str(out), "timeout": 30}
+        )
         _line(sub, "READY")
         stats = json.loads(_line(pub, "STATS ", timeout=60))
         sub.wait(timeout=60)
@@ -346,9 +366,11 @@ def test_run_seen_by_plain_subscriber(tmp_path: Path, schemas: dict[str, Any]) -
     result, stats, endpoints = _run(tmp_path, "rig-p2p", {"listen": [listen]}, None)
     assert endpoints == [listen]
     _check_run(result, stats, "rig-p2p", schemas)
-    print(f"\nplant() in a real-time loop with a subscriber: median {stats['median_ns'] / 1000:.1f} us, "
-          f"p99 {stats['p99_ns'] / 1000:.1f} us, max {stats['max_ns'] / 1000:.1f} us over {stats['plant_calls']} calls "
-          f"(1 in 10 publishes); published {stats['published']}")  # fmt: skip
+    print(
+        f"\nplant() in a real-time loop with a subscriber: median {stats['median_ns'] / 1000:.1f} us, "
+        f"p99 {stats['p99_ns'] / 1000:.1f} us, max {stats['max_ns'] / 1000:.1f} us over {stats['plant_calls']} calls "
+        f"(1 in 10 publishes); published {stats['published']}"
+    )
 
 
 def test_run_through_a_router(tmp_path: Path, schemas: dict[str, Any]) -> None:
@@ -392,13 +414,19 @@ def _time_plant(tel: Any, n: int = 10_000, n_values: int = 30) -> dict[str, floa
         costs.append(time.perf_counter_ns() - c0)
     total = time.perf_counter() - t0
     costs.sort()
-    return {"median_us": costs[n // 2] / 1000, "p99_us": costs[int(n * 0.99)] / 1000, "max_us": costs[-1] / 1000,
-            "total_s": total}  # fmt: skip
+    return {
+        "median_us": costs[n // 2] / 1000,
+        "p99_us": costs[int(n * 0.99)] / 1000,
+        "max_us": costs[-1] / 1000,
+        "total_s": total,
+    }
 
 
 def _report(label: str, m: dict[str, float]) -> None:
-    print(f"\n{label:<38} median {m['median_us']:7.2f} us  p99 {m['p99_us']:8.2f} us  "
-          f"max {m['max_us']:9.1f} us  total {m['total_s'] * 1000:7.1f} ms / 10 000")  # fmt: skip
+    print(
+        f"\n{label:<38} median {m['median_us']:7.2f} us  p99 {m['p99_us']:8.2f} us  "
+        f"max {m['max_us']:9.1f} us  total {m['total_s'] * 1000:7.1f} ms / 10 000"
+    )
 
 
 def _assert_not_blocking(m: dict[str, float], tel: Telemetry) -> None:
@@ -443,8 +471,9 @@ def test_slow_subscriber_does_not_block(tmp_path: Path) -> None:
     """A subscriber that sleeps 50 ms per sample: the queues fill, DROP drops, the rig does not wait."""
     tel = Telemetry.open(TelemetryConfig(listen=[_free(17475)], plant_rate_hz=0), "rig-slow", SCENARIO)
     count = tmp_path / "count"
-    sub = _spawn(SLOW_SUBSCRIBER, {"connect": tel.endpoints, "key": "wiprig/rig-slow/plant", "out": str(count),
-                                   "timeout": 60})  # fmt: skip
+    sub = _spawn(
+        SLOW_SUBSCRIBER, {"connect": tel.endpoints, "key": "wiprig/rig-slow/plant", "out": str(count), "timeout": 60}
+    )
     try:
         _line(sub, "READY")
         deadline = time.monotonic() + 20
@@ -529,7 +558,9 @@ def test_resolved_config_is_loopback_only(cfg: TelemetryConfig) -> None:
 def test_config_file_rules(tmp_path: Path) -> None:
     """A Zenoh file's own settings stand; explicit listen/connect override; multicast stays off unless it says."""
     plain = tmp_path / "plain.json5"
-    plain.write_text('{ connect: { endpoints: ["tcp/127.0.0.1:17999"] }, transport: { link: { tx: { lease: 3000 } } } }')
+    plain.write_text(
+        '{ connect: { endpoints: ["tcp/127.0.0.1:17999"] }, transport: { link: { tx: { lease: 3000 } } } }'
+    )
     d = config_json(TelemetryConfig(config_file=plain))
     assert d["scouting"]["multicast"]["enabled"] is False
     assert d["connect"]["endpoints"] == ["tcp/127.0.0.1:17999"]  # the file's
@@ -538,8 +569,9 @@ def test_config_file_rules(tmp_path: Path) -> None:
     d = config_json(TelemetryConfig(config_file=plain, connect=["tcp/127.0.0.1:17998"], listen=["tcp/127.0.0.1:17997"]))
     assert d["connect"]["endpoints"] == ["tcp/127.0.0.1:17998"] and d["listen"]["endpoints"] == ["tcp/127.0.0.1:17997"]
     chosen = tmp_path / "chosen.json5"
-    chosen.write_text('{ mode: "client", listen: { endpoints: ["tcp/127.0.0.1:17996"] }, '
-                      'scouting: { multicast: { enabled: true } } }')  # fmt: skip
+    chosen.write_text(
+        '{ mode: "client", listen: { endpoints: ["tcp/127.0.0.1:17996"] }, scouting: { multicast: { enabled: true } } }'
+    )
     d = config_json(TelemetryConfig(config_file=chosen))
     assert d["mode"] == "client" and d["listen"]["endpoints"] == ["tcp/127.0.0.1:17996"]
     assert d["scouting"]["multicast"]["enabled"] is True  # the user's own choice, not a default
@@ -625,10 +657,18 @@ class _Rig:
 
 
 def _cli(*args: str, timeout: float = 60) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "rig.cli", "telemetry", *args], cwd=ROOT, env=ENV, text=True,
-                          capture_output=True, timeout=timeout, check=False)  # fmt: skip
+    return subprocess.run(
+        [sys.executable, "-m", "rig.cli", "telemetry", *args],
+        cwd=ROOT,
+        env=ENV,
+        text=True,
+        capture_output=True,
+        timeout=timeout,
+        check=False,
+    )
 
 
+@pytest.mark.serial  # waits a fixed 3 s for a CLI process to subscribe, records 3 s of wall clock
 def test_cli_once_query_record_and_a_node(tmp_path: Path, schemas: dict[str, Any]) -> None:
     pa = pytest.importorskip("pyarrow.parquet")
     with _Rig(17500, "rig-cli") as rig:
@@ -672,9 +712,26 @@ def test_cli_once_query_record_and_a_node(tmp_path: Path, schemas: dict[str, Any
         finally:
             _stop(node)
 
-        end = subprocess.Popen([sys.executable, "-m", "rig.cli", "telemetry", "--connect", ep, "--record",
-                                str(tmp_path / "end.csv"), "--exit-on-end", "--refresh", "2"], cwd=ROOT, env=ENV,
-                               text=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE)  # fmt: skip
+        end = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "rig.cli",
+                "telemetry",
+                "--connect",
+                ep,
+                "--record",
+                str(tmp_path / "end.csv"),
+                "--exit-on-end",
+                "--refresh",
+                "2",
+            ],
+            cwd=ROOT,
+            env=ENV,
+            text=True,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+        )
         time.sleep(3)
     try:  # the rig closed (run_end, token gone): the recorder ends by itself
         _, err = end.communicate(timeout=20)

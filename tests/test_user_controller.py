@@ -41,7 +41,7 @@ class Upright:
         return {"k_alpha": float(self.lqr.K[0, 2])}
 '''
 
-PYPROJECT = '''
+PYPROJECT = """
 [build-system]
 requires = ["setuptools>=68"]
 build-backend = "setuptools.build_meta"
@@ -55,16 +55,16 @@ upright = "userlaw.law:Upright"
 
 [tool.setuptools]
 packages = ["userlaw"]
-'''
+"""
 
-USER_TEST = '''
+USER_TEST = """
 import pytest
 
 @pytest.mark.rig_scenario("default", "rig.duration=8", "controller.params.tilt_weight=300.0")
 def test_my_law_balances(rig_run):
     run = rig_run()
     run.signal("alpha").after(2.0).stays_within(0.1)
-'''
+"""
 
 
 @pytest.fixture(scope="module")
@@ -76,8 +76,22 @@ def user_package(tmp_path_factory: pytest.TempPathFactory) -> Path:
     (project / "userlaw" / "law.py").write_text(LAW)
     (project / "pyproject.toml").write_text(PYPROJECT)
     site = project / "site"
-    p = subprocess.run([sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--no-build-isolation",
-                        "--target", str(site), str(project)], capture_output=True, text=True)  # fmt: skip
+    p = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "install",
+            "--quiet",
+            "--no-deps",
+            "--no-build-isolation",
+            "--target",
+            str(site),
+            str(project),
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert p.returncode == 0, p.stderr
     return project
 
@@ -96,8 +110,19 @@ def test_a_users_law_runs_in_process_and_balances(user_package: Path, tmp_path: 
         "module": ("userlaw.law:Upright", user_package),
         "entry point": ("upright", user_package / "site"),
     }[how]
-    p = _wiprig("run", "--controller", name, "--duration", "8", "--no-telemetry", "--quiet", "--out", str(tmp_path / "r"),
-                cwd=tmp_path, pythonpath=path)  # fmt: skip
+    p = _wiprig(
+        "run",
+        "--controller",
+        name,
+        "--duration",
+        "8",
+        "--no-telemetry",
+        "--quiet",
+        "--out",
+        str(tmp_path / "r"),
+        cwd=tmp_path,
+        pythonpath=path,
+    )
     assert p.returncode == 0, p.stderr
     summary = json.loads((tmp_path / "r" / "summary.json").read_text())
     assert summary["status"] == "completed" and not summary["metrics"]["fell"]
@@ -108,7 +133,9 @@ def test_a_users_law_runs_in_process_and_balances(user_package: Path, tmp_path: 
 
 def test_a_users_law_parameters_are_checked_against_its_signature(user_package: Path, tmp_path: Path) -> None:
     law = str(user_package / "userlaw" / "law.py") + ":Upright"
-    p = _wiprig("run", "--controller", law, "--set", "controller.params.gain=2", "--out", str(tmp_path / "r"), cwd=tmp_path)
+    p = _wiprig(
+        "run", "--controller", law, "--set", "controller.params.gain=2", "--out", str(tmp_path / "r"), cwd=tmp_path
+    )
     assert p.returncode == 2 and "Traceback" not in p.stderr
     assert "takes no parameter 'gain'; it takes ['tilt_weight']" in p.stderr, p.stderr
     assert not (tmp_path / "r").exists(), "nothing ran"
@@ -117,6 +144,12 @@ def test_a_users_law_parameters_are_checked_against_its_signature(user_package: 
 def test_a_users_pytest_file_passes_with_the_users_law(user_package: Path, tmp_path: Path) -> None:
     (tmp_path / "test_mine.py").write_text(textwrap.dedent(USER_TEST))
     env = {**os.environ, "PYTHONPATH": str(user_package / "site"), "RUST_LOG": "error"}
-    p = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "--rig-controller", "upright",
-                        "test_mine.py"], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)  # fmt: skip
+    p = subprocess.run(
+        [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "--rig-controller", "upright", "test_mine.py"],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert p.returncode == 0 and "1 passed" in p.stdout, p.stdout[-3000:]

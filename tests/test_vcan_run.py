@@ -111,13 +111,24 @@ def infrastructure_reason(stderr: str) -> str:
 @pytest.fixture(scope="module")
 def inside() -> Run:
     """The one run of INSIDE under scripts/vcan-run."""
-    env = dict(os.environ, WIPRIG_VCAN_PROBE=PROBE, WIPRIG_VCAN_UNLISTED="must not be passed",
-               VCAN_RUN_ENV=(os.environ.get("VCAN_RUN_ENV", "") + " WIPRIG_VCAN_PROBE").strip())
+    env = dict(
+        os.environ,
+        WIPRIG_VCAN_PROBE=PROBE,
+        WIPRIG_VCAN_UNLISTED="must not be passed",
+        VCAN_RUN_ENV=(os.environ.get("VCAN_RUN_ENV", "") + " WIPRIG_VCAN_PROBE").strip(),
+    )
     env.setdefault("VCAN_RUN_TIMEOUT", "600")
     t0 = time.monotonic()
     try:
-        p = subprocess.run([str(SCRIPT), sys.executable, "-c", INSIDE], cwd=ROOT, env=env,
-                           stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=1800)
+        p = subprocess.run(
+            [str(SCRIPT), sys.executable, "-c", INSIDE],
+            cwd=ROOT,
+            env=env,
+            stdin=subprocess.DEVNULL,
+            capture_output=True,
+            text=True,
+            timeout=1800,
+        )
     except subprocess.TimeoutExpired as e:
         pytest.fail(f"scripts/vcan-run did not finish in {e.timeout} s")
     run = Run(p.returncode, p.stdout, p.stderr, time.monotonic() - t0)

@@ -12,8 +12,18 @@ from can_dbc import DBC_DIR
 from rig.devices.xsens import XsensMTi
 
 DBC = cantools.database.load_file(DBC_DIR / "xsens_mti.dbc")
-LSB = {"Roll": 2**-7, "Pitch": 2**-7, "Yaw": 2**-7, "GyrX": 2**-9, "GyrY": 2**-9, "GyrZ": 2**-9,
-       "AccX": 2**-8, "AccY": 2**-8, "AccZ": 2**-8, "Q": 2**-15}
+LSB = {
+    "Roll": 2**-7,
+    "Pitch": 2**-7,
+    "Yaw": 2**-7,
+    "GyrX": 2**-9,
+    "GyrY": 2**-9,
+    "GyrZ": 2**-9,
+    "AccX": 2**-8,
+    "AccY": 2**-8,
+    "AccZ": 2**-8,
+    "Q": 2**-15,
+}
 GYRO, ACCEL = [0.1, -0.4, 0.25], [0.3, -0.2, 9.7]
 
 
@@ -31,7 +41,14 @@ def samples(frames) -> list[dict[str, float]]:
 
 
 def rotation(roll: float, pitch: float, yaw: float) -> np.ndarray:
-    cr, sr, cp, sp, cy, sy = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch), math.cos(yaw), math.sin(yaw)
+    cr, sr, cp, sp, cy, sy = (
+        math.cos(roll),
+        math.sin(roll),
+        math.cos(pitch),
+        math.sin(pitch),
+        math.cos(yaw),
+        math.sin(yaw),
+    )
     rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
     ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
     rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
@@ -39,11 +56,13 @@ def rotation(roll: float, pitch: float, yaw: float) -> np.ndarray:
 
 
 def quaternion_matrix(q0: float, q1: float, q2: float, q3: float) -> np.ndarray:
-    return np.array([
-        [1 - 2 * (q2 * q2 + q3 * q3), 2 * (q1 * q2 - q0 * q3), 2 * (q1 * q3 + q0 * q2)],
-        [2 * (q1 * q2 + q0 * q3), 1 - 2 * (q1 * q1 + q3 * q3), 2 * (q2 * q3 - q0 * q1)],
-        [2 * (q1 * q3 - q0 * q2), 2 * (q2 * q3 + q0 * q1), 1 - 2 * (q1 * q1 + q2 * q2)],
-    ])
+    return np.array(
+        [
+            [1 - 2 * (q2 * q2 + q3 * q3), 2 * (q1 * q2 - q0 * q3), 2 * (q1 * q3 + q0 * q2)],
+            [2 * (q1 * q2 + q0 * q3), 1 - 2 * (q1 * q1 + q3 * q3), 2 * (q2 * q3 - q0 * q1)],
+            [2 * (q1 * q3 - q0 * q2), 2 * (q2 * q3 + q0 * q1), 1 - 2 * (q1 * q1 + q2 * q2)],
+        ]
+    )
 
 
 def test_a_sample_is_the_seven_frames_with_status_at_10_hz() -> None:
@@ -63,8 +82,17 @@ def test_a_sample_is_the_seven_frames_with_status_at_10_hz() -> None:
 def test_frames_decode_to_the_truth_within_quantisation() -> None:
     theta, alpha = 2.5, 0.2
     s = samples(XsensMTi().update(0.0, theta, alpha, GYRO, ACCEL))[0]
-    truth = {"Roll": 0.0, "Pitch": math.degrees(alpha), "Yaw": math.degrees(theta),
-             "GyrX": GYRO[0], "GyrY": GYRO[1], "GyrZ": GYRO[2], "AccX": ACCEL[0], "AccY": ACCEL[1], "AccZ": ACCEL[2]}
+    truth = {
+        "Roll": 0.0,
+        "Pitch": math.degrees(alpha),
+        "Yaw": math.degrees(theta),
+        "GyrX": GYRO[0],
+        "GyrY": GYRO[1],
+        "GyrZ": GYRO[2],
+        "AccX": ACCEL[0],
+        "AccY": ACCEL[1],
+        "AccZ": ACCEL[2],
+    }
     for channel, value in truth.items():
         assert abs(s[channel] - value) <= LSB[channel] / 2 + 1e-12, channel
 
@@ -74,7 +102,9 @@ def test_pitch_sign_tilt_forward_is_positive_pitch() -> None:
     alpha = 0.3
     s = samples(XsensMTi().update(0.0, 0.0, alpha, GYRO, ACCEL))[0]
     assert s["Pitch"] == pytest.approx(math.degrees(alpha), abs=LSB["Pitch"])
-    assert (s["Q0"], s["Q1"], s["Q2"], s["Q3"]) == pytest.approx((math.cos(alpha / 2), 0, math.sin(alpha / 2), 0), abs=LSB["Q"])
+    assert (s["Q0"], s["Q1"], s["Q2"], s["Q3"]) == pytest.approx(
+        (math.cos(alpha / 2), 0, math.sin(alpha / 2), 0), abs=LSB["Q"]
+    )
     r = quaternion_matrix(s["Q0"], s["Q1"], s["Q2"], s["Q3"])
     body_up, body_forward = r @ [0, 0, 1], r @ [1, 0, 0]
     assert body_up[0] > 0 and body_forward[2] < 0  # the body leans forward (east), its nose points down

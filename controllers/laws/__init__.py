@@ -70,15 +70,19 @@ def law_class(name: str) -> type:
     target = law_names().get(name, name)
     module_name, sep, attr = target.partition(":")
     if not sep or not module_name or not attr:
-        raise ControllerError(f"unknown controller {name!r}; choose one of {sorted(law_names())}, "
-                              "or give module:Class or path/to/file.py:Class")  # fmt: skip
+        raise ControllerError(
+            f"unknown controller {name!r}; choose one of {sorted(law_names())}, "
+            "or give module:Class or path/to/file.py:Class"
+        )
     try:
         module = _load_file(Path(module_name)) if module_name.endswith(".py") else importlib.import_module(module_name)
     except ImportError as e:
         raise ControllerError(f"controller {name!r}: cannot import {module_name}: {e}") from None
     cls = getattr(module, attr, None)
     if not inspect.isclass(cls) or not callable(getattr(cls, "control", None)):
-        raise ControllerError(f"controller {name!r}: {module_name} has no law class {attr!r} (a class with control(x, ref))")
+        raise ControllerError(
+            f"controller {name!r}: {module_name} has no law class {attr!r} (a class with control(x, ref))"
+        )
     return cls
 
 
@@ -111,7 +115,9 @@ def check_params(name: str, params: Mapping[str, Any]) -> type:
     return cls
 
 
-def make_law(name: str, plant_params: Mapping[str, Any], period: float, params: Mapping[str, Any] | None = None) -> ControlLaw:
+def make_law(
+    name: str, plant_params: Mapping[str, Any], period: float, params: Mapping[str, Any] | None = None
+) -> ControlLaw:
     """The law `name`, with `params` as its keyword arguments, except `model`: plant
     parameters the law's model believes in, over `plant_params` (how a test gives a
     controller a 20 % wrong body mass without touching the plant)."""

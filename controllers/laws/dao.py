@@ -72,12 +72,16 @@ from controllers.laws.linear_model import DEFAULTS
 from controllers.reference import Reference
 
 
-def riccati_residual(A: np.ndarray, B1: np.ndarray, B2: np.ndarray, H: np.ndarray, gamma: float, P: np.ndarray) -> np.ndarray:
+def riccati_residual(
+    A: np.ndarray, B1: np.ndarray, B2: np.ndarray, H: np.ndarray, gamma: float, P: np.ndarray
+) -> np.ndarray:
     """Left-hand side of (18): negative semidefinite for a P1 that meets the H-infinity bound gamma."""
     return A.T @ P + P @ A + P @ (B2 @ B2.T / gamma**2 - B1 @ B1.T) @ P + H.T @ H
 
 
-def hinf_riccati(A: np.ndarray, B1: np.ndarray, B2: np.ndarray, H: np.ndarray, gamma: float, margin: float = 1e-3) -> np.ndarray:
+def hinf_riccati(
+    A: np.ndarray, B1: np.ndarray, B2: np.ndarray, H: np.ndarray, gamma: float, margin: float = 1e-3
+) -> np.ndarray:
     """P = P^T > 0 satisfying (18) strictly: the stabilising solution of its Riccati equation with
     H^T H raised by margin * |H^T H| * I. Raises if gamma is below what the plant allows."""
     Q = H.T @ H
@@ -113,11 +117,20 @@ class Model:
         p = {**DEFAULTS, **(params or {})}
         m, l, R, D = p["m_body"], p["l_com"], p["r_wheel"], p["track"]
         return cls(
-            m=m, l=l, J_a=p["I_body_pitch"] + m * l**2, dI=p["I_body_roll"] + m * l**2 - p["I_body_yaw"],
+            m=m,
+            l=l,
+            J_a=p["I_body_pitch"] + m * l**2,
+            dI=p["I_body_roll"] + m * l**2 - p["I_body_yaw"],
             m11=m + p["m_chassis"] + 2 * p["m_wheel"] + 2 * p["I_wheel"] / R**2,
-            J0=p["I_body_yaw"] + p["I_chassis_yaw"] + 2 * p["I_wheel_diam"] + 2 * (p["m_wheel"] + p["I_wheel"] / R**2) * (D / 2) ** 2,
-            R=R, D=D, g=p["g"], k=1.0 if p["reaction_torque"] else 0.0,
-        )  # fmt: skip
+            J0=p["I_body_yaw"]
+            + p["I_chassis_yaw"]
+            + 2 * p["I_wheel_diam"]
+            + 2 * (p["m_wheel"] + p["I_wheel"] / R**2) * (D / 2) ** 2,
+            R=R,
+            D=D,
+            g=p["g"],
+            k=1.0 if p["reaction_torque"] else 0.0,
+        )
 
     @property
     def l_e(self) -> float:
@@ -147,7 +160,9 @@ class Model:
     def linear_xi(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(F, G, K) of (36) for xi = [alpha, alpha', x_e, x_e'], input u, disturbance x_d''."""
         mu, _, rho, _ = self.feedback_linearisation(0.0, 0.0, 0.0)
-        phi_a = (self.m * self.g * self.l - self.k * self.m * self.l / self.J_a * self.m * self.g * self.l / rho) / self.J_a
+        phi_a = (
+            self.m * self.g * self.l - self.k * self.m * self.l / self.J_a * self.m * self.g * self.l / rho
+        ) / self.J_a
         beta0 = (self.m * self.l + self.k * mu / rho) / self.J_a
         F = np.array([[0.0, 1.0, 0.0, 0.0], [phi_a, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0], [0.0, 0.0, 0.0, 0.0]])
         G = np.array([[0.0], [-beta0], [0.0], [1.0]])
@@ -437,7 +452,9 @@ class Dao:
         z_u = -self.kappa - float(self.K_xi @ G[:, 0])
         return np.block([[F, G], [z_xi, np.array([[z_u]])]])
 
-    def heading(self, alpha: float, alpha_dot: float, v: float, omega: float, theta_e: float, theta_dot_e: float) -> float:
+    def heading(
+        self, alpha: float, alpha_dot: float, v: float, omega: float, theta_e: float, theta_dot_e: float
+    ) -> float:
         """u1 of (15) (a force: (tau_R - tau_L)/R), with theta_ref'' = 0."""
         mdl = self.model
         u1_bar = -float(self.K_heading @ (theta_e, theta_dot_e))
@@ -500,13 +517,30 @@ class Dao:
         self.steps += 1
         self._ts_prev = ts
         self._internals.update(
-            m_model=mdl.m, J_a_model=mdl.J_a,
-            phase=float(self.phase), switch_time=self.switch_time, u=u, u_lyap=u_lyap, u_bar=u_bar, u3=self.u3, z=z,
-            theta_e=theta_e, theta_dot_e=theta_dot_e, alpha=alpha, alpha_dot=alpha_dot, x_e=e[2], x_dot_e=e[3],
-            alpha_d=float(xi_d[0]), x_d=float(xi_d[2]), u_d=u_d, plan_T=self.lean_plan.T if self.lean_plan else math.nan,
-            k_heading_theta=float(self.K_heading[0]), k_heading_theta_dot=float(self.K_heading[1]),
-            tau_sum=ts, tau_diff=diff,
-        )  # fmt: skip
+            m_model=mdl.m,
+            J_a_model=mdl.J_a,
+            phase=float(self.phase),
+            switch_time=self.switch_time,
+            u=u,
+            u_lyap=u_lyap,
+            u_bar=u_bar,
+            u3=self.u3,
+            z=z,
+            theta_e=theta_e,
+            theta_dot_e=theta_dot_e,
+            alpha=alpha,
+            alpha_dot=alpha_dot,
+            x_e=e[2],
+            x_dot_e=e[3],
+            alpha_d=float(xi_d[0]),
+            x_d=float(xi_d[2]),
+            u_d=u_d,
+            plan_T=self.lean_plan.T if self.lean_plan else math.nan,
+            k_heading_theta=float(self.K_heading[0]),
+            k_heading_theta_dot=float(self.K_heading[1]),
+            tau_sum=ts,
+            tau_diff=diff,
+        )
         return 0.5 * (ts - diff), 0.5 * (ts + diff)
 
     def internals(self) -> dict[str, float]:

@@ -155,9 +155,11 @@ class WipModel:
         self.m11 = self.mt + 2 * self.Iw / self.r**2
         self.dI = p["I_body_roll"] + self.m * self.l**2 - p["I_body_yaw"]
         self.Ith0 = (
-            p["I_body_yaw"] + p["I_chassis_yaw"] + 2 * p["I_wheel_diam"]
+            p["I_body_yaw"]
+            + p["I_chassis_yaw"]
+            + 2 * p["I_wheel_diam"]
             + 2 * (p["m_wheel"] + self.Iw / self.r**2) * self.b**2
-        )  # fmt: skip
+        )
         # tau = W U: the actuated rows of R^T B, [[1/r, 1/r], [-b/r, b/r]], inverted
         self.W = np.linalg.inv(np.array([[1.0, 1.0], [-self.b, self.b]]) / self.r)
 
@@ -166,16 +168,20 @@ class WipModel:
         m, l = self.m, self.l
         sa, ca = math.sin(alpha), math.cos(alpha)
         dsc = self.dI * sa * ca
-        M1 = np.array([
-            [self.m11, 0.0, m * l * ca],
-            [0.0, self.Ith0 + self.dI * sa**2, 0.0],
-            [m * l * ca, 0.0, self.I2 + m * l**2],
-        ])  # fmt: skip
-        V1 = np.array([
-            [0.0, -m * l * sa * omega, -m * l * sa * alpha_dot],
-            [m * l * sa * omega, dsc * alpha_dot, dsc * omega],
-            [0.0, -dsc * omega, 0.0],
-        ])  # fmt: skip
+        M1 = np.array(
+            [
+                [self.m11, 0.0, m * l * ca],
+                [0.0, self.Ith0 + self.dI * sa**2, 0.0],
+                [m * l * ca, 0.0, self.I2 + m * l**2],
+            ]
+        )
+        V1 = np.array(
+            [
+                [0.0, -m * l * sa * omega, -m * l * sa * alpha_dot],
+                [m * l * sa * omega, dsc * alpha_dot, dsc * omega],
+                [0.0, -dsc * omega, 0.0],
+            ]
+        )
         G1 = np.array([0.0, 0.0, -m * self.g * l * sa])
         return M1, V1, G1
 
@@ -203,26 +209,36 @@ class WipModel:
         st, ct, sa, ca = math.sin(theta), math.cos(theta), math.sin(alpha), math.cos(alpha)
         xd, yd = v * ct, v * st
         kw = 2 * self.Iw / r**2
-        M = np.array([
-            [self.mt + kw * ct**2, kw * st * ct, -m * l * st * sa, m * l * ct * ca],
-            [kw * st * ct, self.mt + kw * st**2, m * l * ct * sa, m * l * st * ca],
-            [-m * l * st * sa, m * l * ct * sa, self.Ith0 + self.dI * sa**2, 0.0],
-            [m * l * ct * ca, m * l * st * ca, 0.0, self.I2 + m * l**2],
-        ])  # fmt: skip
+        M = np.array(
+            [
+                [self.mt + kw * ct**2, kw * st * ct, -m * l * st * sa, m * l * ct * ca],
+                [kw * st * ct, self.mt + kw * st**2, m * l * ct * sa, m * l * st * ca],
+                [-m * l * st * sa, m * l * ct * sa, self.Ith0 + self.dI * sa**2, 0.0],
+                [m * l * ct * ca, m * l * st * ca, 0.0, self.I2 + m * l**2],
+            ]
+        )
         s2t, c2t = 2 * st * ct, ct**2 - st**2
-        coriolis = np.array([  # V(q, q') q'
-            kw * omega * (yd * c2t - xd * s2t) - m * l * ((omega**2 + alpha_dot**2) * sa * ct + 2 * omega * alpha_dot * st * ca),
-            kw * omega * (xd * c2t + yd * s2t) - m * l * ((omega**2 + alpha_dot**2) * sa * st - 2 * omega * alpha_dot * ct * ca),
-            0.5 * kw * ((xd**2 - yd**2) * s2t - 2 * xd * yd * c2t) + 2 * self.dI * sa * ca * omega * alpha_dot,
-            -self.dI * sa * ca * omega**2,
-        ])  # fmt: skip
+        coriolis = np.array(
+            [  # V(q, q') q'
+                kw * omega * (yd * c2t - xd * s2t)
+                - m * l * ((omega**2 + alpha_dot**2) * sa * ct + 2 * omega * alpha_dot * st * ca),
+                kw * omega * (xd * c2t + yd * s2t)
+                - m * l * ((omega**2 + alpha_dot**2) * sa * st - 2 * omega * alpha_dot * ct * ca),
+                0.5 * kw * ((xd**2 - yd**2) * s2t - 2 * xd * yd * c2t) + 2 * self.dI * sa * ca * omega * alpha_dot,
+                -self.dI * sa * ca * omega**2,
+            ]
+        )
         R = np.array([[ct, 0.0, 0.0], [st, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
         R_dot_z = np.array([-st * omega * v, ct * omega * v, 0.0, 0.0])
         B = np.array([[ct, ct], [st, st], [-self.b, self.b], [-self.k * r, -self.k * r]]) / r
         return {
-            "M": M, "VRz": M @ R_dot_z + coriolis, "G": np.array([0.0, 0.0, 0.0, -m * self.g * l * sa]),
-            "B": B, "J": np.array([st, -ct, 0.0, 0.0]), "R": R,
-        }  # fmt: skip
+            "M": M,
+            "VRz": M @ R_dot_z + coriolis,
+            "G": np.array([0.0, 0.0, 0.0, -m * self.g * l * sa]),
+            "B": B,
+            "J": np.array([st, -ct, 0.0, 0.0]),
+            "R": R,
+        }
 
 
 def _governor(value: FrictionGovernor | Mapping[str, float] | None) -> FrictionGovernor | None:
@@ -340,14 +356,27 @@ class LiZhang:
         self.t = t + h
 
         self._internals = {
-            "t": t, "theta_d": ref.theta, "omega_d": ref.omega, "alpha_d": 0.0,
-            "e_theta": e_theta, "e_alpha": alpha, "s_tilt": float(s[0]), "s_yaw": float(s[1]),
-            "omega_cmd": float(zeta_r[1]), "omega_max": omega_max,
-            "u1_tilt": float(u1[0]), "u1_yaw": float(u1[1]), "u2_tilt": float(u2[0]), "u2_yaw": float(u2[1]),
+            "t": t,
+            "theta_d": ref.theta,
+            "omega_d": ref.omega,
+            "alpha_d": 0.0,
+            "e_theta": e_theta,
+            "e_alpha": alpha,
+            "s_tilt": float(s[0]),
+            "s_yaw": float(s[1]),
+            "omega_cmd": float(zeta_r[1]),
+            "omega_max": omega_max,
+            "u1_tilt": float(u1[0]),
+            "u1_yaw": float(u1[1]),
+            "u2_tilt": float(u2[0]),
+            "u2_yaw": float(u2[1]),
             **{f"c{i + 1}": float(c_i) for i, c_i in enumerate(self.c)},
-            "lambda_0": lambda_0, "lambda_e": lambda_e, "lambda_model": self.lambda_d + lambda_e, "tau_b": tau_b,
+            "lambda_0": lambda_0,
+            "lambda_e": lambda_e,
+            "lambda_model": self.lambda_d + lambda_e,
+            "tau_b": tau_b,
             "F_lat_model": -lambda_0 - 2 * mdl.Iw / mdl.r**2 * v * omega,
-        }  # fmt: skip
+        }
         return float(tau_L), float(tau_R)
 
     def internals(self) -> dict[str, float]:

@@ -17,10 +17,22 @@ import numpy as np
 STATE = ("s", "v", "alpha", "alpha_dot", "theta", "omega")
 
 DEFAULTS = {
-    "m_body": 10.0, "l_com": 1.0, "I_body_pitch": 1.0, "I_body_roll": 0.0, "I_body_yaw": 0.0,
-    "m_chassis": 0.0, "I_chassis_yaw": 0.0, "m_wheel": 0.2, "I_wheel": 0.5, "I_wheel_diam": 0.0,
-    "r_wheel": 0.5, "track": 1.0, "g": 9.81, "b_bearing": 0.0, "reaction_torque": True,
-}  # fmt: skip
+    "m_body": 10.0,
+    "l_com": 1.0,
+    "I_body_pitch": 1.0,
+    "I_body_roll": 0.0,
+    "I_body_yaw": 0.0,
+    "m_chassis": 0.0,
+    "I_chassis_yaw": 0.0,
+    "m_wheel": 0.2,
+    "I_wheel": 0.5,
+    "I_wheel_diam": 0.0,
+    "r_wheel": 0.5,
+    "track": 1.0,
+    "g": 9.81,
+    "b_bearing": 0.0,
+    "reaction_torque": True,
+}
 
 
 def linearise(params: Mapping[str, float | bool] | None = None) -> tuple[np.ndarray, np.ndarray]:

@@ -62,5 +62,15 @@ class LQR:
         if not hasattr(self, "_last"):
             return {}
         ref, e, u = self._last
-        return {"s_ref": ref.s, "v_ref": ref.v, "theta_ref": ref.theta, "omega_ref": ref.omega,
-                "e_s": e[0], "e_v": e[1], "e_alpha": e[2], "e_theta": e[4], "tau_L": u[0], "tau_R": u[1]}  # fmt: skip
+        return {
+            "s_ref": ref.s,
+            "v_ref": ref.v,
+            "theta_ref": ref.theta,
+            "omega_ref": ref.omega,
+            "e_s": e[0],
+            "e_v": e[1],
+            "e_alpha": e[2],
+            "e_theta": e[4],
+            "tau_L": u[0],
+            "tau_R": u[1],
+        }

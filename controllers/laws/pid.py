@@ -52,7 +52,8 @@ class CascadedPID:
         torque_limit: float = float("inf"),
     ) -> None:
         """tilt_ratio: tilt-loop bandwidth over the open-loop fall rate; zero_ratio: the right-half-plane
-        zero over the speed bandwidth; heading_ratio: tilt over heading bandwidth; zeta, zeta_v: damping of the tilt and heading, and of the speed
+        zero over the speed bandwidth; heading_ratio: tilt over heading bandwidth; zeta, zeta_v:
+        damping of the tilt and heading, and of the speed
         loop; tilt_limit [rad]: largest lean the speed loop may ask for; torque_limit [N m] per wheel."""
         A, B = linearise(params)
         self.a_g, self.b_a = float(A[IDX["alpha_dot"], IDX["alpha"]]), float(B[IDX["alpha_dot"], 0])
@@ -101,9 +102,17 @@ class CascadedPID:
         if not blocked:
             self.integral += e_v * self.period
         self._internals = {
-            "e_v": e_v, "integral": self.integral, "alpha_sp": alpha_sp, "tau_sum": ts, "tau_diff": td,
-            "anti_windup": float(blocked), "kp_a": self.kp_a, "kd_a": self.kd_a, "kp_v": self.kp_v, "ki_v": self.ki_v,
-        }  # fmt: skip
+            "e_v": e_v,
+            "integral": self.integral,
+            "alpha_sp": alpha_sp,
+            "tau_sum": ts,
+            "tau_diff": td,
+            "anti_windup": float(blocked),
+            "kp_a": self.kp_a,
+            "kd_a": self.kd_a,
+            "kp_v": self.kp_v,
+            "ki_v": self.ki_v,
+        }
         return 0.5 * (ts - td), 0.5 * (ts + td)
 
     def internals(self) -> dict[str, float]:

@@ -10,15 +10,23 @@ OUT/results.parquet.
 - `design.py`: the cases (`cases`, `Case`), their seeds and keys, every case resolved and
   checked by the scenario layer and the FMU before any runs;
 - `engine.py`: the runs on Dask (`run_campaign`, `run_case`), why Dask and how it is set up;
-- `results.py`: the table (`columns`, `read_table`), streamed as the cases finish.
+- `results.py`: the table (`columns`, `read_table`), streamed as the cases finish;
+- `stats.py`: Wilson's interval for P(fall), quantiles, P(fall) binned along a key;
+- `report.py`: OUT/campaign.md and OUT/campaign.png (`report`): which parameter breaks which
+  controller, and where.
+
+The engine's `runner` also carries out `wiprig compare` and `wiprig fault-matrix` (a fixed list
+of runs) when they are given --workers or --scheduler.
 
 Only `rig.cli` and `rig.testing` import this package.
 """
 
 from rig.campaign.design import Case, case_seed, cases, design_points, grid_levels
-from rig.campaign.engine import CampaignResult, Keep, Tally, run_campaign, run_case
+from rig.campaign.engine import CampaignResult, Keep, Tally, run_campaign, run_case, runner
+from rig.campaign.report import report
 from rig.campaign.results import columns, read_table
 from rig.campaign.spec import CampaignError, CampaignSpec, Distribution, load_campaign
+from rig.campaign.stats import Interval, wilson
 
 __all__ = [
     "CampaignError",
@@ -26,6 +34,7 @@ __all__ = [
     "CampaignSpec",
     "Case",
     "Distribution",
+    "Interval",
     "Keep",
     "Tally",
     "case_seed",
@@ -35,6 +44,9 @@ __all__ = [
     "grid_levels",
     "load_campaign",
     "read_table",
+    "report",
     "run_campaign",
     "run_case",
+    "runner",
+    "wilson",
 ]

@@ -21,8 +21,10 @@ stream spawned from the same sequence. All of it is computed here, before any wo
 so the same file gives the same cases whatever the number of workers or the order they finish in.
 
 Every case's scenario is resolved here (`load_scenario` with the case's values as overrides,
-then `with_controller`, the way `wiprig compare` runs a law on a scenario) and shipped with the
-case as TOML text: the scenario layer and the FMU check every case before the first run, and a
+then `with_controller`, the way `wiprig compare` runs a law on a scenario; with `[campaign] model
+= "nominal"`, the law's `model` keeps the base scenario's value of every varied plant key, so it
+designs for the robot on paper and runs on the varied one) and shipped with the case as TOML
+text: the scenario layer and the FMU check every case before the first run, and a
 worker on another machine needs the package, not the campaign's files. Then each key is tried at
 both ends of its range and each pair of keys at the four corners of theirs, so that a file whose
 ranges allow a case the FMU refuses (mu_kinetic above mu_static) is refused even when this
@@ -78,8 +80,10 @@ def grid_levels(spec: CampaignSpec) -> dict[str, int]:
     choices = {key: len(law.choice) for key, law in spec.vary.items() if law.choice is not None}
     budget = spec.campaign.samples // math.prod(choices.values())
     if budget < 1:
-        raise CampaignError(f"{spec.where}: grid: the choices alone make {math.prod(choices.values())} combinations, more "
-                            f"than samples = {spec.campaign.samples}: raise samples, or use sobol, lhs or random")  # fmt: skip
+        raise CampaignError(
+            f"{spec.where}: grid: the choices alone make {math.prod(choices.values())} combinations, more "
+            f"than samples = {spec.campaign.samples}: raise samples, or use sobol, lhs or random"
+        )
     ranges = [key for key in spec.vary if key not in choices]
     each = math.floor(budget ** (1 / len(ranges)) + 1e-9) if ranges else 1
     levels = {key: choices.get(key, each) for key in spec.vary}
@@ -129,7 +133,7 @@ def cases(spec: CampaignSpec) -> list[Case]:
             faults = _fault_entry(spec, index)
             seed = case_seed(spec.campaign.seed, index)
             try:
-                text = scenario_to_toml(_resolve(spec, controller, values, faults, seed))
+                text = scenario_to_toml(_resolve(spec, controller, values, faults, seed, base))
             except WiprigError as e:
                 raise CampaignError(f"{spec.where}: case {index} (controller {controller}): {e}") from None
             key = hashlib.sha256(f"{text}\nseed = {seed}\n".encode()).hexdigest()[:16]
@@ -153,17 +157,40 @@ def point_values(spec: CampaignSpec, point: np.ndarray, base: dict[str, Any]) ->
     return {key: values[key] for key in spec.vary}
 
 
-def _resolve(spec: CampaignSpec, controller: str, values: dict[str, Value], faults: list[str], seed: int) -> Scenario:
+def _resolve(
+    spec: CampaignSpec, controller: str, values: dict[str, Value], faults: list[str], seed: int, base: dict[str, Any]
+) -> Scenario:
     """The scenario a case runs: the base scenario with the values as --set overrides, the
-    campaign's own settings, the controller (and its tuning, as `wiprig compare` gives it) and
-    the faults. A fault that would start after the run's end is refused: it never acts."""
+    campaign's own settings, the controller (and its tuning, as `wiprig compare` gives it), what
+    it believes of the plant (`[campaign] model`) and the faults. A fault that would start after
+    the run's end is refused: it never acts."""
     overrides = [f"{key}={_toml_value(value)}" for key, value in values.items()]
     overrides += [f"rig.seed={seed}", f"fault_seed={seed}", "rig.mode='lockstep'", "bus.interface='virtual'"]
-    scenario = load_scenario(spec.campaign.scenario, overrides)
-    scenario = with_faults(with_controller(scenario, controller, spec.campaign.duration), faults)
+    scenario = with_controller(load_scenario(spec.campaign.scenario, overrides), controller, spec.campaign.duration)
+    if spec.campaign.model == "nominal":
+        scenario = _believing_the_base(scenario, values, base)
+    scenario = with_faults(scenario, faults)
     for warning in scenario_warnings(scenario):
         raise ScenarioError(warning)
     return scenario
+
+
+def _believing_the_base(scenario: Scenario, values: dict[str, Value], base: dict[str, Any]) -> Scenario:
+    """`scenario` with its law's `model` holding the base scenario's value of every varied plant
+    key: a law designs from its model (controllers.laws.make_law), which is otherwise the plant it
+    runs on, so a law given the varied plant would be redesigned for every case. A `model` the
+    controller's params give already (a deliberate mismatch in the base scenario) stays as given."""
+    nominal = {
+        key.removeprefix("plant."): base["plant"][key.removeprefix("plant.")]
+        for key in values
+        if key.startswith("plant.")
+    }
+    if not nominal:
+        return scenario
+    doc = scenario.model_dump()
+    params = doc["controller"]["params"]
+    params["model"] = {**nominal, **params.get("model", {})}
+    return Scenario.model_validate(doc)
 
 
 def _toml_value(value: Value) -> str:
@@ -227,13 +254,15 @@ def _check_ranges(spec: CampaignSpec, points: np.ndarray, base: dict[str, Any]) 
         point[list(columns)] = coordinates
         values = point_values(spec, point, base)
         try:
-            _resolve(spec, spec.campaign.controllers[0], values, [], 0)
+            _resolve(spec, spec.campaign.controllers[0], values, [], 0, base)
         except WiprigError as e:
             named = " with ".join(f"{keys[j]} = {values[keys[j]]!r}" for j in columns)
             if len(columns) == 1:
                 raise CampaignError(f"{spec.where}: {named} (an end of its range): {e}") from None
-            raise CampaignError(f"{spec.where}: {named} (ends of their ranges, which the cases may reach): {e}; "
-                                "vary one ratio_of the other, or narrow the ranges") from None  # fmt: skip
+            raise CampaignError(
+                f"{spec.where}: {named} (ends of their ranges, which the cases may reach): {e}; "
+                "vary one ratio_of the other, or narrow the ranges"
+            ) from None
 
 
 def _ends(law: Distribution, column: np.ndarray) -> tuple[float, float]:

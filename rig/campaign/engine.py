@@ -22,6 +22,11 @@ The choices, each for a reason:
   that kills that many workers is a row with status error). Runs are deterministic, so a rerun
   is the same row, and the client writes each case's row once, by key, from the future that
   finished.
+- One way to run a fixed list of runs: `runner` gives a `RunMap` (rig.tools.compare): Dask's
+  submit, its reassignment of a dead worker's tasks, and the collection as they finish, or, with
+  `workers=0`, this process, one run after the other. A campaign's cases go through it, and so do
+  `wiprig compare` and `wiprig fault-matrix`, which are campaigns with a fixed design (their
+  command line hands them the map: tools sit below this package).
 - Records: `run_case` writes the run into OUT/runs/<case_id> and deletes it once scored unless
   it is kept (`keep`: failed, the default, keeps falls and errors; all; none), so the disk holds
   only what someone will look at. On a cluster of several machines a record is written on its
@@ -37,9 +42,10 @@ import socket
 import sys
 import time
 import tomllib
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 from typing import Any, Literal, NamedTuple
 
@@ -54,7 +60,7 @@ from rig.campaign.results import ResultsCsv, columns, read_table, result_row
 from rig.campaign.spec import CampaignError, CampaignSpec, load_campaign
 from rig.record.reader import RunReader
 from rig.scenario import Scenario
-from rig.tools.compare import run_and_score
+from rig.tools.compare import Item, Result, RunMap, in_order, on_own_bus, run_and_score
 
 Keep = Literal["failed", "all", "none"]
 CONNECT_TIMEOUT = 5.0  # [s] to reach a scheduler given by address: an unreachable one is an error, not a hang
@@ -70,12 +76,14 @@ class Tally(NamedTuple):
 
 @dataclass
 class CampaignResult:
-    """A finished campaign: its folder, its table (sorted by case_id) and how many of its cases
-    this call ran (the others were in results.csv already: a resumed campaign)."""
+    """A finished campaign: its folder, its table (sorted by case_id), how many of its cases this
+    call ran (the others were in results.csv already: a resumed campaign) and every case (what
+    reruns one: runs are deterministic, so a case's record can be made again from it)."""
 
     out: Path
     table: pa.Table
     ran: int
+    cases: list[Case]
 
     @property
     def csv(self) -> Path:
@@ -104,8 +112,9 @@ def run_case(case: Case, out: str | Path, keep: Keep = "failed") -> dict[str, An
     try:
         score = run_and_score(_on_own_bus(case), case.controller, folder, report=False)
         metrics = RunReader(folder).summary.get("metrics") if folder.is_dir() else None
-        row = result_row(case, score.status, error=score.error, fall_time=score.fall_time, figures=score.figures,
-                         metrics=metrics)  # fmt: skip
+        row = result_row(
+            case, score.status, error=score.error, fall_time=score.fall_time, figures=score.figures, metrics=metrics
+        )
     except Exception as e:  # noqa: BLE001 - a case that cannot run is a row of the table
         row = result_row(case, "error", error=f"{type(e).__name__}: {e}")
     if keep == "none" or (keep == "failed" and not (row["fell"] or row["status"] != "completed")):
@@ -114,11 +123,8 @@ def run_case(case: Case, out: str | Path, keep: Keep = "failed") -> dict[str, An
 
 
 def _on_own_bus(case: Case) -> Scenario:
-    """The case's scenario on the virtual bus channel `campaign-<key>-bus`, which no other case shares
-    (a name ending in digits would not do: python-can's BLF writer reads them as a channel number)."""
-    doc = tomllib.loads(case.scenario)
-    doc["bus"]["channel"] = f"campaign-{case.key}-bus"
-    return Scenario.model_validate(doc)
+    """The case's scenario (shipped as TOML text) on the virtual bus channel `campaign-<key>-bus`."""
+    return on_own_bus(Scenario.model_validate(tomllib.loads(case.scenario)), f"campaign-{case.key}")
 
 
 def run_campaign(
@@ -132,37 +138,37 @@ def run_campaign(
     progress: bool = True,
 ) -> CampaignResult:
     """Run the campaign file `spec_path` into `out`: on a LocalCluster of `workers` processes
-    on this machine (default: one per core), or on the cluster whose scheduler is at
-    `scheduler`. Every case is checked before the first runs. Rows stream to OUT/results.csv;
-    at the end OUT/results.parquet holds the table sorted by case_id. `resume` runs only the
-    cases OUT/results.csv lacks, and refuses when the campaign file changed since.
+    on this machine (default: one per core; 0: in this process, one case after the other), or on
+    the cluster whose scheduler is at `scheduler`. Every case is checked before the first runs.
+    Rows stream to OUT/results.csv; at the end OUT/results.parquet holds the table sorted by
+    case_id. `resume` runs only the cases OUT/results.csv lacks, and refuses when the campaign
+    file changed since.
 
     From a script, call it under `if __name__ == "__main__":`, as for any multiprocessing: the
     local workers are spawned processes, and each imports the main module."""
-    if workers is not None and scheduler is not None:
-        raise CampaignError("give --workers (a cluster on this machine) or --scheduler (an existing one), not both")
-    if workers is not None and workers < 1:
-        raise CampaignError(f"--workers {workers}: a cluster needs at least one worker")
+    _check_where(workers, scheduler)  # before the cases are checked, which takes seconds
     spec = load_campaign(spec_path)
     all_cases = cases(spec)
     out = Path(out).resolve()
     _check_out(out, spec, resume)
-    with _client(workers, scheduler) as client:  # before OUT is written: an unreachable scheduler leaves it as it was
+    with runner(workers, scheduler) as run_map:  # before OUT is written: an unreachable scheduler leaves it as it was
         if not resume:
             _write_manifest(out, spec, all_cases)
         results = ResultsCsv(out / "results.csv", list(columns(spec)), resume)
         try:
             stale = results.keys - {case.key for case in all_cases}
             if stale:
-                raise CampaignError(f"{results.path} has {len(stale)} row(s) of cases this campaign no longer has "
-                                    "(its scenario changed?): run it into a new --out")  # fmt: skip
+                raise CampaignError(
+                    f"{results.path} has {len(stale)} row(s) of cases this campaign no longer has "
+                    "(its scenario changed?): run it into a new --out"
+                )
             todo = [case for case in all_cases if case.key not in results.keys]
-            _run_all(client, todo, out, keep, results, len(all_cases), progress)
+            _run_all(run_map, todo, out, keep, results, len(all_cases), progress)
         finally:
             results.close()
     table = read_table(results.path, spec)
     pyarrow.parquet.write_table(table, out / "results.parquet")
-    return CampaignResult(out, table, len(todo))
+    return CampaignResult(out, table, len(todo), all_cases)
 
 
 def _check_out(out: Path, spec: CampaignSpec, resume: bool) -> None:
@@ -177,8 +183,10 @@ def _check_out(out: Path, spec: CampaignSpec, resume: bool) -> None:
         raise CampaignError(f"{out}: no campaign.toml, nothing to resume")
     before = tomllib.loads(manifest.read_text())["source"]["sha256"]
     if before != spec.sha256:
-        raise CampaignError(f"{spec.where} changed since {out} was started (sha256 {before[:12]} -> "
-                            f"{spec.sha256[:12]}): the rows there are not this file's; run it into a new --out")  # fmt: skip
+        raise CampaignError(
+            f"{spec.where} changed since {out} was started (sha256 {before[:12]} -> "
+            f"{spec.sha256[:12]}): the rows there are not this file's; run it into a new --out"
+        )
 
 
 def _write_manifest(out: Path, spec: CampaignSpec, all_cases: list[Case]) -> None:
@@ -187,10 +195,59 @@ def _write_manifest(out: Path, spec: CampaignSpec, all_cases: list[Case]) -> Non
     design: dict[str, Any] = {"points": len(all_cases) // len(spec.campaign.controllers), "cases": len(all_cases)}
     if spec.campaign.method == "grid":
         design["grid_levels"] = grid_levels(spec)
-    doc = {"source": {"file": str(Path(spec.source or "").resolve()), "sha256": spec.sha256},
-           **spec.model_dump(exclude_none=True), "design": design}  # fmt: skip
+    doc = {
+        "source": {"file": str(Path(spec.source or "").resolve()), "sha256": spec.sha256},
+        **spec.model_dump(exclude_none=True),
+        "design": design,
+    }
     header = "# The campaign as run: every value explicit; [source] is the file (--resume refuses it changed).\n\n"
     (out / "campaign.toml").write_text(header + tomli_w.dumps(doc))
+
+
+class ClusterLost(CampaignError):
+    """The cluster dropped a task (its scheduler went away): nothing more will finish."""
+
+
+@contextmanager
+def runner(workers: int | None = None, scheduler: str | None = None) -> Iterator[RunMap]:
+    """The RunMap that runs a list of tasks: in this process one after the other (`workers=0`),
+    on a LocalCluster of `workers` processes on loopback (None: one per core), or on the cluster
+    whose scheduler is at `scheduler`. The cluster is up when this returns and down when the
+    block ends."""
+    _check_where(workers, scheduler)
+    if workers == 0:
+        yield in_order
+        return
+    with _client(workers, scheduler) as client:
+        yield partial(_on_cluster, client)
+
+
+def _check_where(workers: int | None, scheduler: str | None) -> None:
+    if workers is not None and scheduler is not None:
+        raise CampaignError("give --workers (a cluster on this machine) or --scheduler (an existing one), not both")
+    if workers is not None and workers < 0:
+        raise CampaignError(f"--workers {workers}: give a number of workers, or 0 for this process")
+
+
+def _on_cluster(
+    client: Client, task: Callable[[Item], Result], items: Sequence[Item], failed: Callable[[Item, str], Result]
+) -> Iterator[tuple[Item, Result]]:
+    """Submit `task` for every item, yield each item with its result as it finishes, in whatever
+    order they do. A task that raised on its worker, or took every worker that tried it down, is
+    its item's `failed` result; a task the cluster dropped is a ClusterLost."""
+    futures = client.map(task, items, pure=False)
+    item_of = dict(zip((f.key for f in futures), items, strict=True))
+    for future in as_completed(futures):
+        item = item_of[future.key]
+        try:
+            result = future.result()
+        except KilledWorker as e:  # the task took down every worker that tried it (out of memory?)
+            result = failed(item, f"killed its workers: {e}")
+        except Exception as e:  # noqa: BLE001 - a task that raised on its worker is its item's result
+            if future.cancelled():
+                raise ClusterLost(f"the cluster dropped a task ({type(e).__name__}: {e})") from None
+            result = failed(item, f"{type(e).__name__}: {e}")
+        yield item, result
 
 
 @contextmanager
@@ -205,36 +262,43 @@ def _client(workers: int | None, scheduler: str | None) -> Iterator[Client]:
             raise CampaignError(message) from None
         with client:
             if not client.scheduler_info()["workers"]:
-                print(f"campaign: the scheduler at {scheduler} has no workers yet; the cases wait for "
-                      f"`dask worker {scheduler}`", file=sys.stderr)  # fmt: skip
+                print(
+                    f"campaign: the scheduler at {scheduler} has no workers yet; the cases wait for "
+                    f"`dask worker {scheduler}`",
+                    file=sys.stderr,
+                )
             yield client
         return
-    cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1, processes=True,
-                           host="127.0.0.1", dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR)  # fmt: skip
+    cluster = LocalCluster(
+        n_workers=workers or os.cpu_count() or 1,
+        threads_per_worker=1,
+        processes=True,
+        host="127.0.0.1",
+        dashboard_address="127.0.0.1:0",
+        silence_logs=logging.ERROR,
+    )
     with cluster, Client(cluster) as client:
         yield client
 
 
-def _run_all(client: Client, todo: list[Case], out: Path, keep: Keep, results: ResultsCsv, total: int,
-             progress: bool) -> None:  # fmt: skip
-    """Submit every case, write each row as its case finishes, in whatever order they do."""
-    futures = client.map(run_case, todo, out=str(out), keep=keep, pure=False)
-    case_of = dict(zip((f.key for f in futures), todo, strict=True))
-    bar = tqdm(total=total, initial=total - len(todo), unit="case", desc="campaign", disable=not progress,
-               dynamic_ncols=True)  # fmt: skip
+def _run_all(
+    run_map: RunMap, todo: list[Case], out: Path, keep: Keep, results: ResultsCsv, total: int, progress: bool
+) -> None:
+    """Run every case, write each row as its case finishes, in whatever order they do."""
+    bar = tqdm(
+        total=total, initial=total - len(todo), unit="case", desc="campaign", disable=not progress, dynamic_ncols=True
+    )
     with bar:
         bar.set_postfix(fell=results.fell, errors=results.errors)
-        for future in as_completed(futures):
-            case = case_of[future.key]
-            try:
-                row = future.result()
-            except KilledWorker as e:  # the case took down every worker that tried it (out of memory?)
-                row = result_row(case, "error", error=f"killed its workers: {e}")
-            except Exception as e:  # noqa: BLE001 - a task that raised on its worker is its case's row
-                if future.cancelled():
-                    raise CampaignError(f"the cluster dropped case {case.case_id} ({type(e).__name__}: {e}): "
-                                        "the finished cases are in results.csv; --resume runs the rest") from None  # fmt: skip
-                row = result_row(case, "error", error=f"{type(e).__name__}: {e}")
-            if results.add(row):
-                bar.update()
-                bar.set_postfix(fell=results.fell, errors=results.errors)
+        try:
+            for _, row in run_map(partial(run_case, out=str(out), keep=keep), todo, _error_row):
+                if results.add(row):
+                    bar.update()
+                    bar.set_postfix(fell=results.fell, errors=results.errors)
+        except ClusterLost as e:
+            raise ClusterLost(f"{e}: the finished cases are in results.csv; --resume runs the rest") from None
+
+
+def _error_row(case: Case, why: str) -> dict[str, Any]:
+    """The row of a case whose task never returned a row."""
+    return result_row(case, "error", error=why)

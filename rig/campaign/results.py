@@ -7,8 +7,9 @@ end from the CSV, typed (pyarrow) and sorted by case_id, for whatever studies th
 
 The columns, in order: case_id, controller, one per varied key (named by the key), faults (the
 texts joined by "; ", "" for none), seed, status (the run's: completed, error, bus_lost, ...),
-fell, fall_time, the figures (`wiprig compare`'s scoring of the record: `SCORED`, plus two from
-summary.json: `FROM_SUMMARY`), error ("" for none), wall_time [s], worker (host:pid) and key.
+fell, fall_time, the figures (`wiprig compare`'s scoring of the record, `SCORED`, then summary.json's
+`FROM_SUMMARY`: the tilt after the settling time, slip time, bus load), error ("" for none),
+wall_time [s], worker (host:pid) and key.
 """
 
 from __future__ import annotations
@@ -37,7 +38,12 @@ SCORED = {
 }
 """Row column -> the figure of `rig.tools.compare.score_record` it holds."""
 
-FROM_SUMMARY = {"slip_time": ("slip", "time"), "bus_load_worst": ("bus", "load_worst")}
+FROM_SUMMARY = {
+    "tilt_max_settled": ("tilt", "max"),  # after rig.loop.run.SETTLING_TIME (2 s): a paper's initial lean left out
+    "tilt_rms_settled": ("tilt", "rms"),
+    "slip_time": ("slip", "time"),
+    "bus_load_worst": ("bus", "load_worst"),
+}
 """Row column -> where it is in summary.json's metrics."""
 
 _TYPES = {float: pa.float64(), int: pa.int64(), str: pa.string(), bool: pa.bool_()}
@@ -64,21 +70,42 @@ def columns(spec: CampaignSpec) -> dict[str, type]:
     }
 
 
-def result_row(case: Case, status: str, *, error: str | None = None, fall_time: float | None = None,
-               figures: Mapping[str, float | None] | None = None, metrics: Mapping[str, Any] | None = None,
-               wall_time: float = 0.0, worker: str = "") -> dict[str, Any]:  # fmt: skip
+def result_row(
+    case: Case,
+    status: str,
+    *,
+    error: str | None = None,
+    fall_time: float | None = None,
+    figures: Mapping[str, float | None] | None = None,
+    metrics: Mapping[str, Any] | None = None,
+    wall_time: float = 0.0,
+    worker: str = "",
+) -> dict[str, Any]:
     """A case's row: what the run scored (`figures`, compare's) and summarised (`metrics`);
     a figure that was not measured is empty (None)."""
     figures, metrics = figures or {}, metrics or {}
-    row: dict[str, Any] = {"case_id": case.case_id, "controller": case.controller, **case.values,
-                           "faults": "; ".join(case.faults), "seed": case.seed, "status": status,
-                           "fell": fall_time is not None, "fall_time": fall_time}  # fmt: skip
+    row: dict[str, Any] = {
+        "case_id": case.case_id,
+        "controller": case.controller,
+        **case.values,
+        "faults": "; ".join(case.faults),
+        "seed": case.seed,
+        "status": status,
+        "fell": fall_time is not None,
+        "fall_time": fall_time,
+    }
     row |= {column: figures.get(figure) for column, figure in SCORED.items()}
     if row["slip_events"] is not None:
         row["slip_events"] = int(row["slip_events"])
     for column, (part, name) in FROM_SUMMARY.items():
         row[column] = (metrics.get(part) or {}).get(name)
     return row | {"error": error or "", "wall_time": wall_time, "worker": worker, "key": case.key}
+
+
+def outcome(row: Mapping[str, Any]) -> str:
+    """A typed row's outcome: "fell" (whatever the status: a fall is a fall), "up" (completed) or
+    "error" (a run that ended otherwise, which says nothing about the controller either way)."""
+    return "fell" if row["fell"] else "up" if row["status"] == "completed" else "error"
 
 
 class ResultsCsv:

@@ -7,6 +7,7 @@
     method = "sobol"                # random | sobol | lhs | grid
     seed = 1
     duration = 8.0
+    model = "nominal"               # the laws design for the base scenario's robot (or "case": for each case's)
     [vary]                          # dotted scenario keys, as --set writes them
     "plant.m_body" = { uniform = [8.0, 14.0] }
     "plant.mu_kinetic" = { ratio_of = "plant.mu_static", uniform = [0.6, 0.95] }
@@ -158,8 +159,10 @@ class Distribution(_Strict):
         """The normal's distribution function at min and at max (0 and 1 without them)."""
         assert self.normal is not None
         mean, sd = self.normal
-        return (0.0 if self.min is None else float(ndtr((self.min - mean) / sd)),
-                1.0 if self.max is None else float(ndtr((self.max - mean) / sd)))  # fmt: skip
+        return (
+            0.0 if self.min is None else float(ndtr((self.min - mean) / sd)),
+            1.0 if self.max is None else float(ndtr((self.max - mean) / sd)),
+        )
 
     def _normal_share(self) -> float:
         """The normal's probability between min and max (for sd 0: 1 if the mean is inside, else 0)."""
@@ -178,6 +181,11 @@ class CampaignTable(_Strict):
     method: Literal["random", "sobol", "lhs", "grid"] = "sobol"
     seed: NonNegativeInt = 0
     duration: PositiveFloat | None = None  # rig.duration of every run; default: the scenario's
+    # What the controllers believe of the plant: "nominal", the base scenario's robot (a law designs
+    # for the robot on paper and runs on the varied one: what robustness means), or "case", each
+    # case's own varied plant (a law that knows its robot exactly: a study of the design, not of
+    # its robustness). A law takes its model from the scenario's [plant] unless told otherwise.
+    model: Literal["nominal", "case"] = "nominal"
 
     @model_validator(mode="after")
     def _known_controllers(self) -> CampaignTable:
@@ -219,9 +227,11 @@ class CampaignSpec(_Strict):
             if key == "rig.duration" and self.campaign.duration is not None:
                 raise ValueError("vary: rig.duration is varied and [campaign] duration fixes it: give one of them")
             if self.campaign.method == "grid" and law.normal is not None:
-                raise ValueError(f"vary: {key} is a normal, and a grid spaces levels evenly over a range: a normal has "
-                                 "no even levels (its quantiles would be a stratified sample, not a grid); vary it "
-                                 "uniform for a grid, or use method lhs for a stratified normal")  # fmt: skip
+                raise ValueError(
+                    f"vary: {key} is a normal, and a grid spaces levels evenly over a range: a normal has "
+                    "no even levels (its quantiles would be a stratified sample, not a grid); vary it "
+                    "uniform for a grid, or use method lhs for a stratified normal"
+                )
         self.ordered_keys()  # no ratio_of cycle
         return self
 

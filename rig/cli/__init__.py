@@ -15,7 +15,18 @@ import sys
 
 from rig.errors import WiprigError
 
-COMMANDS = ("build_fmu", "run", "scenario", "telemetry", "bench", "compare", "fault_matrix", "cross_check")
+COMMANDS = (
+    "build_fmu",
+    "run",
+    "scenario",
+    "telemetry",
+    "dashboard",
+    "bench",
+    "compare",
+    "fault_matrix",
+    "campaign",
+    "cross_check",
+)
 """The subcommand modules of this package (`rig.cli.<name>`), in `--help` order."""
 
 

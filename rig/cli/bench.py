@@ -1,4 +1,5 @@
-"""`wiprig bench`: the rig's speed beside plain fmpy, side by side in one run (rig.tools.bench)."""
+"""`wiprig bench`: the rig's speed beside plain fmpy, side by side in one run (rig.tools.bench); with
+`--campaign`, the campaign engine's instead (rig.campaign.bench)."""
 
 from __future__ import annotations
 
@@ -13,6 +14,8 @@ from rig.tools.bench import FULL, QUICK, missed, run_bench, table
 
 
 def _cli(args: argparse.Namespace) -> int:
+    if args.campaign:
+        return _campaign(args)
     plan = QUICK if args.quick else FULL
     if args.repeats is not None:
         plan = replace(plan, repeats=args.repeats)
@@ -23,12 +26,34 @@ def _cli(args: argparse.Namespace) -> int:
     return 1 if args.check and missed(result) else 0
 
 
+def _campaign(args: argparse.Namespace) -> int:
+    """The campaign engine's section (rig.campaign.bench), on its own: it starts two clusters."""
+    from rig.campaign.bench import CAMPAIGN_FULL, CAMPAIGN_QUICK, campaign_table, run_campaign_bench
+
+    plan = CAMPAIGN_QUICK if args.quick else CAMPAIGN_FULL
+    if args.repeats is not None:
+        plan = replace(plan, repeats=args.repeats)
+    result = run_campaign_bench(plan, log=lambda m: print(m, file=sys.stderr, flush=True))
+    print(json.dumps(result, indent=2) if args.json else campaign_table(result))
+    return 1 if args.check and missed(result) else 0
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser("bench", help="measure the rig's speed beside plain fmpy: a table, or --json",
-                              description=bench.__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
+    p = subparsers.add_parser(
+        "bench",
+        help="measure the rig's speed beside plain fmpy: a table, or --json",
+        description=bench.__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     p.add_argument("--quick", action="store_true", help="3 repeats and short runs (for tests)")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
     p.add_argument("--check", action="store_true", help="exit 1 if a target is missed")
     p.add_argument("--repeats", type=positive_int, help="repeats of A to E (default 5, --quick 3)")
     p.add_argument("--scale-repeats", type=positive_int, help="repeats of each F run (default 1)")
+    p.add_argument(
+        "--campaign",
+        action="store_true",
+        help="instead: the campaign engine, cases per second on 1 and 2 local workers and its overhead over "
+        "a bare run (rig.campaign.bench; --quick, --json, --check and --repeats apply)",
+    )
     p.set_defaults(func=_cli)

@@ -34,10 +34,20 @@ def positive_int(text: str) -> int:
 def add_scenario_arguments(p: argparse.ArgumentParser) -> None:
     """The scenario, its overrides and its faults."""
     p.add_argument("scenario", nargs="?", default="default", help="scenario name or TOML file (default: default)")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a scenario field, e.g. plant.m_body=13 (repeatable)")  # fmt: skip
-    p.add_argument("--fault", action="append", default=[], metavar="SPEC",
-                   help="inject a fault, e.g. drop:Get_Encoder_Estimates:p=0.5:t=2-8 (repeatable; docs/faults.md)")  # fmt: skip
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a scenario field, e.g. plant.m_body=13 (repeatable)",
+    )
+    p.add_argument(
+        "--fault",
+        action="append",
+        default=[],
+        metavar="SPEC",
+        help="inject a fault, e.g. drop:Get_Encoder_Estimates:p=0.5:t=2-8 (repeatable; docs/faults.md)",
+    )
 
 
 def add_bus_arguments(p: argparse.ArgumentParser) -> None:
@@ -54,8 +64,12 @@ def bus_overrides(args: argparse.Namespace) -> list[str]:
 def add_telemetry_arguments(p: argparse.ArgumentParser) -> None:
     """Where the rig's Zenoh session listens and connects."""
     p.add_argument("--no-telemetry", action="store_true", help="publish nothing over Zenoh")
-    p.add_argument("--zenoh-listen", action="append", metavar="ENDPOINT",
-                   help="Zenoh endpoint to listen on (default tcp/127.0.0.1:7447, or the next free port)")  # fmt: skip
+    p.add_argument(
+        "--zenoh-listen",
+        action="append",
+        metavar="ENDPOINT",
+        help="Zenoh endpoint to listen on (default tcp/127.0.0.1:7447, or the next free port)",
+    )
     p.add_argument("--zenoh-connect", action="append", metavar="ENDPOINT", help="a Zenoh router or peer to join")
     p.add_argument("--zenoh-config", metavar="FILE", help="a Zenoh JSON5 config file (TLS, access control, ...)")
     p.add_argument("--rig-id", help="telemetry key space wiprig/<rig-id>/... (default: host-pid)")

@@ -21,9 +21,13 @@ from rig.cli.options import (
 def register(subparsers: argparse._SubParsersAction) -> None:
     r = subparsers.add_parser("run", help="run a scenario on the rig and write its record")
     add_scenario_arguments(r)
-    r.add_argument("--controller", type=law_argument, metavar="LAW",
-                   help=f"control law: {', '.join(law_names())}, module:Class or file.py:Class (default: the scenario's); "
-                        "external: serve whatever node is on the bus")  # fmt: skip
+    r.add_argument(
+        "--controller",
+        type=law_argument,
+        metavar="LAW",
+        help=f"control law: {', '.join(law_names())}, module:Class or file.py:Class (default: the scenario's); "
+        "external: serve whatever node is on the bus",
+    )
     add_bus_arguments(r)
     r.add_argument("--mode", choices=["lockstep", "realtime"])
     r.add_argument("--duration", type=positive_float, help="simulated seconds")
@@ -39,8 +43,12 @@ def _run(args: argparse.Namespace) -> int:
     from rig.scenario import load_scenario, scenario_warnings, with_faults
 
     overrides = [*args.set, *bus_overrides(args)]
-    for flag, key in (("controller", "controller.name"), ("mode", "rig.mode"), ("duration", "rig.duration"),
-                      ("seed", "rig.seed")):  # fmt: skip
+    for flag, key in (
+        ("controller", "controller.name"),
+        ("mode", "rig.mode"),
+        ("duration", "rig.duration"),
+        ("seed", "rig.seed"),
+    ):
         value = getattr(args, flag)
         if value is not None:
             overrides.append(f"{key}={value!r}" if isinstance(value, str) else f"{key}={value}")
@@ -49,8 +57,14 @@ def _run(args: argparse.Namespace) -> int:
     scenario = with_faults(load_scenario(args.scenario, overrides), args.fault)
     for warning in scenario_warnings(scenario):
         print(f"wiprig run: warning: {warning}", file=sys.stderr)
-    result = run_scenario(scenario, out=args.out, progress=not args.quiet,
-                          telemetry=telemetry_config(args), rig_id=args.rig_id, on_start=_announce)  # fmt: skip
+    result = run_scenario(
+        scenario,
+        out=args.out,
+        progress=not args.quiet,
+        telemetry=telemetry_config(args),
+        rig_id=args.rig_id,
+        on_start=_announce,
+    )
     print(summary_text(result.summary))
     print(f"record: {result.folder}")
     if not result.completed:
@@ -62,7 +76,9 @@ def _run(args: argparse.Namespace) -> int:
 def _announce(result: Any) -> None:
     """Called by run_scenario before the first step, once the telemetry endpoints are known."""
     if result.telemetry_endpoints:
-        print(f"telemetry: Zenoh on {', '.join(result.telemetry_endpoints)} (wiprig telemetry --connect ...)", flush=True)
+        print(
+            f"telemetry: Zenoh on {', '.join(result.telemetry_endpoints)} (wiprig telemetry --connect ...)", flush=True
+        )
 
 
 LATE_FRACTION = 0.01  # a real-time run with more than this share of steps overrun missed its deadlines badly
@@ -74,29 +90,41 @@ def summary_text(s: dict) -> str:
     lines = []
     rt = s.get("realtime")
     if rt and rt["steps"] and (rt["overruns"] > LATE_FRACTION * rt["steps"] or rt["p99_us"] > rt["step_us"]):
-        lines.append(f"REAL TIME MISSED: {rt['overruns']} of {rt['steps']} steps overran, lateness p99 "
-                     f"{rt['p99_us'] / 1000:.1f} ms, max {rt['max_us'] / 1000:.1f} ms (step {rt['step_us'] / 1000:g} ms): "
-                     "carried out, but not in real time")  # fmt: skip
-    lines.append(f"{s['scenario']}: {s['status']}, {s['sim_time'] or 0:.1f} s simulated in {s['wall_time']:.1f} s "
-                 f"(x{s.get('real_time_factor', 0):.1f} real time)")  # fmt: skip
+        lines.append(
+            f"REAL TIME MISSED: {rt['overruns']} of {rt['steps']} steps overran, lateness p99 "
+            f"{rt['p99_us'] / 1000:.1f} ms, max {rt['max_us'] / 1000:.1f} ms (step {rt['step_us'] / 1000:g} ms): "
+            "carried out, but not in real time"
+        )
+    lines.append(
+        f"{s['scenario']}: {s['status']}, {s['sim_time'] or 0:.1f} s simulated in {s['wall_time']:.1f} s "
+        f"(x{s.get('real_time_factor', 0):.1f} real time)"
+    )
     if m:
         fell = f"FELL at {m['fall_time']:.2f} s" if m["fell"] else "stayed up"
         if m["duration"] > m["settling_time"]:
-            after = (f"tilt max {m['tilt']['max']:.4f} rad, rms {m['tilt']['rms']:.4f} rad (after {m['settling_time']:g} s); "
-                     f"heading error max {m['heading_error']['max']:.4f} rad; "
-                     f"velocity error rms {m['velocity_error']['rms']:.3f} m/s")  # fmt: skip
+            after = (
+                f"tilt max {m['tilt']['max']:.4f} rad, rms {m['tilt']['rms']:.4f} rad (after {m['settling_time']:g} s); "
+                f"heading error max {m['heading_error']['max']:.4f} rad; "
+                f"velocity error rms {m['velocity_error']['rms']:.3f} m/s"
+            )
         else:
             after = f"tilt and tracking errors n/a (counted after {m['settling_time']:g} s; the run is shorter)"
         lines.append(f"  robot {fell}; {after}")
         peak = max(m["torque_peak"].values())
-        lines.append(f"  peak torque {peak:.2f} N.m; peak friction use {m['friction_use_peak']:.3f}; "
-                     f"slip events {m['slip']['events']}")  # fmt: skip
+        lines.append(
+            f"  peak torque {peak:.2f} N.m; peak friction use {m['friction_use_peak']:.3f}; "
+            f"slip events {m['slip']['events']}"
+        )
         bus = m["bus"]
-        lines.append(f"  bus load worst {100 * (bus['load_worst'] or 0):.1f} %, mean {100 * bus['load_mean']:.1f} % "
-                     f"({bus['frames']} frames, {bus['error_frames']} error frames)")  # fmt: skip
+        lines.append(
+            f"  bus load worst {100 * (bus['load_worst'] or 0):.1f} %, mean {100 * bus['load_mean']:.1f} % "
+            f"({bus['frames']} frames, {bus['error_frames']} error frames)"
+        )
     if rt:
-        lines.append(f"  lateness p50 {rt['p50_us']:.0f} us, p99 {rt['p99_us']:.0f} us, max {rt['max_us']:.0f} us; "
-                     f"overruns {rt['overruns']} of {rt['steps']} steps")  # fmt: skip
+        lines.append(
+            f"  lateness p50 {rt['p50_us']:.0f} us, p99 {rt['p99_us']:.0f} us, max {rt['max_us']:.0f} us; "
+            f"overruns {rt['overruns']} of {rt['steps']} steps"
+        )
     lines += _safe_state_lines(s)
     lines += _fault_lines(s.get("faults") or {})
     return "\n".join(lines)

@@ -13,7 +13,9 @@ from rig.cli.options import add_scenario_arguments
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    s = subparsers.add_parser("scenario", help="print a scenario resolved (TOML, or --json), or --list the shipped ones")
+    s = subparsers.add_parser(
+        "scenario", help="print a scenario resolved (TOML, or --json), or --list the shipped ones"
+    )
     add_scenario_arguments(s)
     s.add_argument("--json", action="store_true", help="JSON instead of TOML")
     s.add_argument("--list", action="store_true", help="the names of the shipped scenarios")

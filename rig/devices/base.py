@@ -81,8 +81,9 @@ class Drive(Device, Protocol):
 class Imu(Device, Protocol):
     """An inertial measurement unit: senses the body, gives the plant nothing."""
 
-    def update(self, t: float, theta: float, alpha: float, gyro: Sequence[float],
-               accel: Sequence[float]) -> list[can.Message]:  # fmt: skip
+    def update(
+        self, t: float, theta: float, alpha: float, gyro: Sequence[float], accel: Sequence[float]
+    ) -> list[can.Message]:
         """The frames of the samples due up to t, from the body's heading and tilt [rad], its
         rate [rad/s] x3 and its specific force [m/s^2] x3."""
         ...

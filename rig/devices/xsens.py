@@ -152,7 +152,11 @@ class XsensMTi(Imu):
             "Acceleration": {"AccX": ax, "AccY": ay, "AccZ": az},
         }
         with_status = self._k % self._status_every == 0
-        return [Frame.of(tk, c.frame_id, c.encode(values[c.name])) for c in self._codecs if with_status or c.name != "StatusWord"]
+        return [
+            Frame.of(tk, c.frame_id, c.encode(values[c.name]))
+            for c in self._codecs
+            if with_status or c.name != "StatusWord"
+        ]
 
 
 def _wrap_deg(angle: float) -> float:

@@ -233,11 +233,19 @@ def unsent(slot: Slot, f: can.Message) -> can.Message | None:
 def copy_frame(msg: can.Message, **changes: Any) -> Frame:
     """The frame with `changes` (timestamp, data, ...), a new payload, the rest as it was."""
     fields: dict[str, Any] = {
-        "timestamp": msg.timestamp, "arbitration_id": msg.arbitration_id, "is_extended_id": msg.is_extended_id,
-        "is_remote_frame": msg.is_remote_frame, "is_error_frame": msg.is_error_frame, "channel": msg.channel,
-        "dlc": msg.dlc, "data": bytearray(msg.data), "is_fd": msg.is_fd, "is_rx": msg.is_rx,
-        "bitrate_switch": msg.bitrate_switch, "error_state_indicator": msg.error_state_indicator,
-    }  # fmt: skip
+        "timestamp": msg.timestamp,
+        "arbitration_id": msg.arbitration_id,
+        "is_extended_id": msg.is_extended_id,
+        "is_remote_frame": msg.is_remote_frame,
+        "is_error_frame": msg.is_error_frame,
+        "channel": msg.channel,
+        "dlc": msg.dlc,
+        "data": bytearray(msg.data),
+        "is_fd": msg.is_fd,
+        "is_rx": msg.is_rx,
+        "bitrate_switch": msg.bitrate_switch,
+        "error_state_indicator": msg.error_state_indicator,
+    }
     fields.update(changes)
     return Frame(**fields)
 

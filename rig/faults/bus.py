@@ -31,8 +31,13 @@ from can_dbc.timing import frame_bits
 from rig.faults.base import EPS, BaseFault, CanId, Run, Slot
 
 # FMI-LS-BUS Bus Error codes, by the short names the `bus_off` fault takes.
-BUS_ERRORS = {"bit": "BIT_ERROR", "stuff": "BIT_STUFFING_ERROR", "form": "FORM_ERROR", "crc": "CRC_ERROR",
-              "ack": "ACK_ERROR"}  # fmt: skip
+BUS_ERRORS = {
+    "bit": "BIT_ERROR",
+    "stuff": "BIT_STUFFING_ERROR",
+    "form": "FORM_ERROR",
+    "crc": "CRC_ERROR",
+    "ack": "ACK_ERROR",
+}
 # SocketCAN error frames (linux/can/error.h): class bits in the ID, details in data[1..3].
 CAN_ERR_CRTL, CAN_ERR_PROT, CAN_ERR_ACK, CAN_ERR_BUSOFF, CAN_ERR_RESTARTED = 0x04, 0x08, 0x20, 0x40, 0x100
 CAN_ERR_CRTL_TX_PASSIVE, CAN_ERR_CRTL_ACTIVE, CAN_ERR_PROT_TX = 0x20, 0x40, 0x80
@@ -110,8 +115,10 @@ class Babble(BaseFault):
     def prepare(self, slot: Slot, run: Run) -> None:
         capacity = run.bitrate / frame_bits(self.dlc)
         if self.rate >= capacity and self.end == math.inf:
-            raise ValueError(f"rate: {self.rate:g} frames/s fills the {run.bitrate:g} bit/s bus (at most "
-                             f"{capacity:.0f} frames/s): a flood that starves the bus must end (t_end or duration)")  # fmt: skip
+            raise ValueError(
+                f"rate: {self.rate:g} frames/s fills the {run.bitrate:g} bit/s bus (at most "
+                f"{capacity:.0f} frames/s): a flood that starves the bus must end (t_end or duration)"
+            )
 
     def flood(self, slot: Slot, limit: float, grow: bool, bus: Bus) -> float:
         """Put on the bus the babble frames ready by `limit`; with `grow`, also those that become
@@ -124,8 +131,9 @@ class Babble(BaseFault):
             k += 1
             if bus.is_down(start):
                 continue
-            bus.hold(Frame(timestamp=start, arbitration_id=self.id, is_extended_id=False, dlc=self.dlc,
-                           data=bytes(self.dlc)))  # fmt: skip
+            bus.hold(
+                Frame(timestamp=start, arbitration_id=self.id, is_extended_id=False, dlc=self.dlc, data=bytes(self.dlc))
+            )
             slot.affected += 1
             bus.free = start + length
             if grow:
@@ -181,5 +189,6 @@ class InterfaceDown(BusDown):
 
 def error_frame(t: float, error_class: int, data: list[int]) -> Frame:
     """A SocketCAN error frame: the error class in the ID, the details in the data."""
-    return Frame(timestamp=t, arbitration_id=error_class, is_extended_id=False, is_error_frame=True, dlc=8,
-                 data=bytes(data))  # fmt: skip
+    return Frame(
+        timestamp=t, arbitration_id=error_class, is_extended_id=False, is_error_frame=True, dlc=8, data=bytes(data)
+    )

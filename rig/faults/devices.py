@@ -65,8 +65,9 @@ class Estop(DriveFault):
     def act_on_drive(self, slot: Slot, drive: Drive, memo: dict[str, Any], t: float) -> None:
         """memo: done once sent."""
         if not memo:
-            drive.on_frame(Frame(timestamp=t, arbitration_id=drive.frame_id("Estop"), is_extended_id=False, dlc=0,
-                                 data=b""), t)  # fmt: skip
+            drive.on_frame(
+                Frame(timestamp=t, arbitration_id=drive.frame_id("Estop"), is_extended_id=False, dlc=0, data=b""), t
+            )
             memo["done"] = True
             slot.affected += 1
 
@@ -103,8 +104,9 @@ class EncoderFault(DriveFault):
         slot.affected += 1
         return copy_frame(f, data=bytearray(codec.encode(values)))
 
-    def estimates(self, slot: Slot, memo: dict[str, float], values: dict[str, float],
-                  t: float) -> dict[str, float] | None:  # fmt: skip
+    def estimates(
+        self, slot: Slot, memo: dict[str, float], values: dict[str, float], t: float
+    ) -> dict[str, float] | None:
         """The Pos_Estimate and Vel_Estimate the frame carries instead of `values`; None: as they
         are. `memo`: this fault's state for the drive."""
         raise NotImplementedError
@@ -115,8 +117,9 @@ class EncoderStuck(EncoderFault):
 
     kind: Literal["encoder_stuck"] = "encoder_stuck"
 
-    def estimates(self, slot: Slot, memo: dict[str, float], values: dict[str, float],
-                  t: float) -> dict[str, float] | None:  # fmt: skip
+    def estimates(
+        self, slot: Slot, memo: dict[str, float], values: dict[str, float], t: float
+    ) -> dict[str, float] | None:
         """memo["pos"]: the position it holds."""
         if t < slot.start or "pos" not in memo:
             memo["pos"] = values["Pos_Estimate"]
@@ -132,12 +135,15 @@ class EncoderNoise(EncoderFault):
     pos_std: NonNegativeFloat = 0.0  # [rev]
     vel_std: NonNegativeFloat = 0.0  # [rev/s]
 
-    def estimates(self, slot: Slot, memo: dict[str, float], values: dict[str, float],
-                  t: float) -> dict[str, float] | None:  # fmt: skip
+    def estimates(
+        self, slot: Slot, memo: dict[str, float], values: dict[str, float], t: float
+    ) -> dict[str, float] | None:
         if not slot.within(t):
             return None
-        return {"Pos_Estimate": values["Pos_Estimate"] + self.pos_std * slot.rng.standard_normal(),
-                "Vel_Estimate": values["Vel_Estimate"] + self.vel_std * slot.rng.standard_normal()}  # fmt: skip
+        return {
+            "Pos_Estimate": values["Pos_Estimate"] + self.pos_std * slot.rng.standard_normal(),
+            "Vel_Estimate": values["Vel_Estimate"] + self.vel_std * slot.rng.standard_normal(),
+        }
 
 
 class UnderVoltage(DriveFault):

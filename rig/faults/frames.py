@@ -237,7 +237,9 @@ def message_ids(db: RigDatabase, selector: str | int) -> frozenset[int] | None:
     if commands:
         return frozenset(commands.values())
     choices = [*names, *{n.split("_", 1)[1] for n in names if re.match(r"Axis\d+_", n)}]
-    raise ValueError(f"message: no message or CANSimple command {selector!r} in the database{did_you_mean(selector, choices)}")
+    raise ValueError(
+        f"message: no message or CANSimple command {selector!r} in the database{did_you_mean(selector, choices)}"
+    )
 
 
 def sender_direction(db: RigDatabase, ids: frozenset[int] | None) -> str:

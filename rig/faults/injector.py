@@ -34,8 +34,14 @@ class FaultInjector:
     ice patch's baseline and the slope's and payload's weights; `bitrate`: for bus times.
     """
 
-    def __init__(self, faults: Sequence[BaseFault], seed: int = 0, db: RigDatabase | None = None,
-                 plant: Mapping[str, float | bool] | None = None, bitrate: float = 1_000_000.0) -> None:  # fmt: skip
+    def __init__(
+        self,
+        faults: Sequence[BaseFault],
+        seed: int = 0,
+        db: RigDatabase | None = None,
+        plant: Mapping[str, float | bool] | None = None,
+        bitrate: float = 1_000_000.0,
+    ) -> None:
         self.db = db or rig_database()
         self.bitrate = bitrate
         defaults = {v.name: v.start for v in load_model_info(variables_path()).variables if v.kind == "parameter"}
@@ -90,8 +96,17 @@ class FaultInjector:
         for t, source, name, details in self.events:
             rest = {k: v for k, v in details.items() if k != "fault"}
             events.setdefault(details["fault"], []).append({"time": t, "source": source, "name": name, **rest})
-        return [{"fault": s.label, "kind": s.fault.kind, "t_start": s.start, "t_end": None if s.end == math.inf else s.end,
-                 "affected": s.affected, "events": events.get(s.label, [])} for s in self.slots]  # fmt: skip
+        return [
+            {
+                "fault": s.label,
+                "kind": s.fault.kind,
+                "t_start": s.start,
+                "t_end": None if s.end == math.inf else s.end,
+                "affected": s.affected,
+                "events": events.get(s.label, []),
+            }
+            for s in self.slots
+        ]
 
     def finish(self, t: float) -> None:
         """The run ends at t: the faults still active get their fault_end event."""
@@ -183,8 +198,9 @@ class FaultInjector:
                 if drive.node in s.sources and t >= s.start:
                     s.fault.act_on_drive(s, drive, s.memo.setdefault(drive.node, {}), t)
 
-    def imu_truth(self, t: float, theta: float, alpha: float, gyro: Sequence[float],
-                  acc: Sequence[float]) -> tuple[float, float, tuple[float, ...], tuple[float, ...]]:  # fmt: skip
+    def imu_truth(
+        self, t: float, theta: float, alpha: float, gyro: Sequence[float], acc: Sequence[float]
+    ) -> tuple[float, float, tuple[float, ...], tuple[float, ...]]:
         """The truth the IMU measures at t (bias, drift, noise added), as XsensMTi.update takes it."""
         if not self._truth:
             return theta, alpha, tuple(gyro), tuple(acc)

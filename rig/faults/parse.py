@@ -44,15 +44,20 @@ def parse_fault(text: str) -> Any:
         key, sep, raw = part.partition("=")
         if not sep:
             if position != 1 or cls.TARGET is None:
-                where = (f"only the field after the kind may be its {cls.TARGET}" if cls.TARGET
-                         else f"a {kind} fault takes no target")  # fmt: skip
+                where = (
+                    f"only the field after the kind may be its {cls.TARGET}"
+                    if cls.TARGET
+                    else f"a {kind} fault takes no target"
+                )
                 raise FaultError(f"fault {text!r}: {part!r} is not key=value ({where})")
             key, raw = cls.TARGET, part
         key, raw = key.strip(), raw.strip()
         if key == "t":
             window = _TIME.fullmatch(raw)
             if window is None:
-                raise FaultError(f"fault {text!r}: t={raw!r} is not a window: use t=START, t=START-END or t=START+DURATION")
+                raise FaultError(
+                    f"fault {text!r}: t={raw!r} is not a window: use t=START, t=START-END or t=START+DURATION"
+                )
             new = {"t_start": float(window["start"])}
             if window["op"]:
                 new["t_end" if window["op"] == "-" else "duration"] = float(window["end"])
@@ -60,8 +65,10 @@ def parse_fault(text: str) -> Any:
             new = {key: _value(raw)}
         else:
             fields = [f for f in cls.model_fields if f != "kind"]
-            raise FaultError(f"fault {text!r}: {key!r} is not a {kind} parameter{did_you_mean(key, [*fields, 't'])}; "
-                             f"parameters: {', '.join([*fields, 't'])}")  # fmt: skip
+            raise FaultError(
+                f"fault {text!r}: {key!r} is not a {kind} parameter{did_you_mean(key, [*fields, 't'])}; "
+                f"parameters: {', '.join([*fields, 't'])}"
+            )
         for name in new:
             if name in values:
                 raise FaultError(f"fault {text!r}: {name} is given twice")

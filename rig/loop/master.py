@@ -94,8 +94,15 @@ class Master:
     process, or real hardware).
     """
 
-    def __init__(self, scenario: Scenario, bus: can.BusABC, metrics: Metrics, node: ControllerNode | None = None,
-                 telemetry: Any = None, progress: bool = False) -> None:  # fmt: skip
+    def __init__(
+        self,
+        scenario: Scenario,
+        bus: can.BusABC,
+        metrics: Metrics,
+        node: ControllerNode | None = None,
+        telemetry: Any = None,
+        progress: bool = False,
+    ) -> None:
         self.s = scenario
         self.bus = bus
         self.record: RunRecord | None = None
@@ -117,28 +124,47 @@ class Master:
         self.plant.setup(scenario.plant.model_dump())
         d = scenario.drives
         periods = {
-            "Get_Encoder_Estimates": d.feedback.encoder, "Get_Torques": d.feedback.torques, "Get_Iq": d.feedback.iq,
-            "Heartbeat": d.feedback.heartbeat, "Get_Error": d.feedback.error,
+            "Get_Encoder_Estimates": d.feedback.encoder,
+            "Get_Torques": d.feedback.torques,
+            "Get_Iq": d.feedback.iq,
+            "Heartbeat": d.feedback.heartbeat,
+            "Get_Error": d.feedback.error,
             "Get_Bus_Voltage_Current": d.feedback.bus_voltage,
-        }  # fmt: skip
+        }
         self.drives: dict[str, Drive] = {}  # by side, "L" then "R"
         for side, phase in (("L", d.phase_L), ("R", d.phase_R)):
-            self.drives[side] = ODriveAxis(DRIVE_NODES[side], db=self.db, torque_constant=d.torque_constant,
-                                           current_limit=d.current_limit, current_time_constant=d.current_time_constant,
-                                           watchdog_timeout=d.watchdog_timeout, bus_voltage=d.bus_voltage,
-                                           counts_per_rev=d.encoder_cpr, periods=periods, phase=phase)  # fmt: skip
+            self.drives[side] = ODriveAxis(
+                DRIVE_NODES[side],
+                db=self.db,
+                torque_constant=d.torque_constant,
+                current_limit=d.current_limit,
+                current_time_constant=d.current_time_constant,
+                watchdog_timeout=d.watchdog_timeout,
+                bus_voltage=d.bus_voltage,
+                counts_per_rev=d.encoder_cpr,
+                periods=periods,
+                phase=phase,
+            )
         imu = scenario.imu
         self.imu: Imu = XsensMTi(
-            db=self.db, seed=scenario.rig.seed, rate_hz=imu.rate_hz, noise_ratio=imu.noise_ratio,
+            db=self.db,
+            seed=scenario.rig.seed,
+            rate_hz=imu.rate_hz,
+            noise_ratio=imu.noise_ratio,
             noise_std=_imu_channels(imu.noise_std.gyro, imu.noise_std.acc, math.degrees(imu.noise_std.euler)),
             bias=_imu_bias(imu.bias.gyro, imu.bias.acc),
-        )  # fmt: skip
+        )
         self._rx: dict[int, Device] = {  # frame ID -> the device that receives it
             frame_id: device for device in (*self.drives.values(), self.imu) for frame_id in device.rx_ids
         }
         self._torque_ids = {drive.frame_id("Set_Input_Torque") for drive in self.drives.values()}
-        self.faults = FaultInjector(scenario.fault, seed=scenario.fault_seed, db=self.db,
-                                    plant=scenario.plant.model_dump(), bitrate=scenario.bus.bitrate)  # fmt: skip
+        self.faults = FaultInjector(
+            scenario.fault,
+            seed=scenario.fault_seed,
+            db=self.db,
+            plant=scenario.plant.model_dump(),
+            bitrate=scenario.bus.bitrate,
+        )
         self._imu_ids = {m.frame_id for m in self.db.messages if self.imu.node in m.senders}
         self._pending: list[tuple[float, int, can.Message]] = []  # heap: (delivery time, arrival, frame)
         self._arrivals = itertools.count()
@@ -206,8 +232,9 @@ class Master:
         frames: list[can.Message] = []
         for side, drive in self.drives.items():  # each senses its wheel, relative to the body
             frames += faults.device_frames(drive.node, drive.update(t, y[f"phi_{side}"], y[f"phi_dot_{side}"]), t)
-        theta, alpha, gyro, acc = faults.imu_truth(t, y["theta"], y["alpha"], (y["gyro_x"], y["gyro_y"], y["gyro_z"]),
-                                                   (y["acc_x"], y["acc_y"], y["acc_z"]))  # fmt: skip
+        theta, alpha, gyro, acc = faults.imu_truth(
+            t, y["theta"], y["alpha"], (y["gyro_x"], y["gyro_y"], y["gyro_z"]), (y["acc_x"], y["acc_y"], y["acc_z"])
+        )
         imu_frames = self.imu.update(t, theta, alpha, gyro, acc)
         frames += faults.device_frames(self.imu.node, imu_frames, t)
         sample_out = False  # whether an IMU frame reached the bus
@@ -245,8 +272,9 @@ class Master:
         if self.node is not None:
             stop = threading.Event()
             start = time.perf_counter()
-            thread = threading.Thread(target=self.node.run, args=(stop, lambda: time.perf_counter() - start),
-                                      name="controller", daemon=True)  # fmt: skip
+            thread = threading.Thread(
+                target=self.node.run, args=(stop, lambda: time.perf_counter() - start), name="controller", daemon=True
+            )
             thread.start()
             self._node_thread = (thread, stop)
         anchor, k_anchor, k = time.perf_counter(), 0, 0
@@ -370,8 +398,9 @@ class Master:
             self._bus_failing_since = now
             self._event(t, "bus", "bus_error", where=where, error=str(e))
         elif now - self._bus_failing_since > BUS_LOST_AFTER:
-            raise BusLost(f"the CAN bus failed {self._bus_errors_in_a_row} times in a row for "
-                          f"{BUS_LOST_AFTER:g} s ({where}): {e}")  # fmt: skip
+            raise BusLost(
+                f"the CAN bus failed {self._bus_errors_in_a_row} times in a row for {BUS_LOST_AFTER:g} s ({where}): {e}"
+            )
 
     # -- plant and devices ------------------------------------------------------------------------
 
@@ -417,11 +446,18 @@ class Master:
         self.telemetry.bus(t, self.metrics.bus_snapshot(), final=final)
         wall = time.perf_counter() - self._wall0
         late = self.lateness.values
-        self.telemetry.timing(t, {"rtf": t / wall if wall > 0 else None, "mode": self.s.rig.mode, "wall_s": wall,
-                                  "lateness_us": late[-1] * 1e6 if late else None,
-                                  "lateness_max_us": max(late[-1000:]) * 1e6 if late else None,
-                                  "overruns": self.lateness.overruns,
-                                  "skipped_steps": self.lateness.skipped_steps})  # fmt: skip
+        self.telemetry.timing(
+            t,
+            {
+                "rtf": t / wall if wall > 0 else None,
+                "mode": self.s.rig.mode,
+                "wall_s": wall,
+                "lateness_us": late[-1] * 1e6 if late else None,
+                "lateness_max_us": max(late[-1000:]) * 1e6 if late else None,
+                "overruns": self.lateness.overruns,
+                "skipped_steps": self.lateness.skipped_steps,
+            },
+        )
 
     def _stop_node(self) -> None:
         thread_stop = getattr(self, "_node_thread", None)
@@ -435,8 +471,9 @@ class Master:
         """The rig's part of summary.json (the record adds status, metrics and files)."""
         wall = self.wall_time
         events = [e for d in self.drives.values() for e in d.events]
-        drives = {side: {"state": d.state, "armed": d.armed, "counters": dict(d.counters)}
-                  for side, d in self.drives.items()}  # fmt: skip
+        drives = {
+            side: {"state": d.state, "armed": d.armed, "counters": dict(d.counters)} for side, d in self.drives.items()
+        }
         summary: dict[str, Any] = {
             "real_time_factor": self.plant.time / wall if wall > 0 else math.inf,
             "rig_counters": dict(self.counters),
@@ -450,8 +487,12 @@ class Master:
         }
         if self.node is not None:
             names = Counter(name for _, name, _ in self.node.events)
-            summary["controller"] = {"name": self.node.law.name, "counters": dict(self.node.counters),
-                                     "safe_episodes": names["stale_input"], "rearms": names["rearm"]}  # fmt: skip
+            summary["controller"] = {
+                "name": self.node.law.name,
+                "counters": dict(self.node.counters),
+                "safe_episodes": names["stale_input"],
+                "rearms": names["rearm"],
+            }
         if not self.lockstep:
             summary["realtime"] = self.lateness.summary(self.dt)
         return summary

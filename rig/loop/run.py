@@ -52,7 +52,9 @@ class _Internals:
             self.record.controller(t, name, values)
 
 
-def controller_node(scenario: Scenario, bus: can.BusABC, name: str | None = None, telemetry: Any = None) -> ControllerNode:
+def controller_node(
+    scenario: Scenario, bus: can.BusABC, name: str | None = None, telemetry: Any = None
+) -> ControllerNode:
     """The in-process controller node for `scenario` on `bus` (its law is `name` or the scenario's)."""
     return build_node(NodeConfig.from_scenario(scenario.model_dump(), name), bus, telemetry)
 
@@ -92,8 +94,9 @@ def run_scenario(
     with ExitStack() as stack:
         tel: Telemetry | NullTelemetry = NullTelemetry()
         if scenario.rig.telemetry:
-            tel = stack.enter_context(Telemetry.open(telemetry or TelemetryConfig(), rig_id or default_rig_id(),
-                                                     scenario_to_toml(scenario)))  # fmt: skip
+            tel = stack.enter_context(
+                Telemetry.open(telemetry or TelemetryConfig(), rig_id or default_rig_id(), scenario_to_toml(scenario))
+            )
         endpoints = tuple(getattr(tel, "endpoints", ()))
         rig_bus = stack.enter_context(open_bus(scenario.bus, simulated_time=lockstep))
         node = None

@@ -180,9 +180,7 @@ def _build(std: _Standard, info: ModelInfo, out_dir: Path, cc: list[str], compil
         (root / library).parent.mkdir(parents=True)
         result = subprocess.run(command, cwd=root, capture_output=True, text=True, check=False)
         if result.returncode != 0 or result.stderr.strip():
-            raise PlantError(
-                f"compiling the FMI {std.version} binary failed:\n$ {' '.join(command)}\n{result.stderr}"
-            )
+            raise PlantError(f"compiling the FMI {std.version} binary failed:\n$ {' '.join(command)}\n{result.stderr}")
         _check_exports(root / library, std, files[f"sources/{std.functions_header}"].decode())
         files[library] = (root / library).read_bytes()
 
@@ -340,4 +338,3 @@ fmpy can do it too (<code>fmpy compile {fmu_name}</code>, which uses CMake; {fmp
 </body>
 </html>
 """
-

@@ -53,8 +53,15 @@ def write_cross_check(out: Path, version: str | None = None) -> list[Path]:
         name = md.modelName
         shutil.copy(fmu, folder / f"{name}.fmu")
         write_csv(folder / f"{name}_in.csv", signal)
-        result = simulate_fmu(str(fmu), fmi_type=fmi_type, stop_time=STOP_TIME, output_interval=STEP,
-                              relative_tolerance=REL_TOL, input=signal, output=list(OUTPUTS))  # fmt: skip
+        result = simulate_fmu(
+            str(fmu),
+            fmi_type=fmi_type,
+            stop_time=STOP_TIME,
+            output_interval=STEP,
+            relative_tolerance=REL_TOL,
+            input=signal,
+            output=list(OUTPUTS),
+        )
         write_csv(folder / f"{name}_ref.csv", result.astype([(n, float) for n in result.dtype.names]))
         (folder / f"{name}_ref.opt").write_text(
             f"StartTime, 0.0\nStopTime, {STOP_TIME}\nStepSize, {STEP}\nRelTol, {REL_TOL}\n"

@@ -25,13 +25,12 @@ from fmpy.fmi2 import (
     fmi2Real,
     fmi2ValueReference,
 )
-from fmpy.fmi2 import defaultCallbacks as _fmpy_callbacks
+from fmpy.fmi2 import defaultCallbacks as _fmpy_callbacks  # noqa: N813 - fmpy's name, kept private here
 
 from rig.errors import PlantError
 from rig.plant.resources import fmu_path
 
 INPUTS = ("tau_L", "tau_R", "F_dist_L", "F_dist_R", "tau_dist_pitch", "F_dist_lat")
-
 
 
 class Plant:
@@ -108,8 +107,12 @@ class Plant:
         unknown = sorted(set(values) - set(self.variables))
         if unknown:
             raise KeyError(f"unknown plant variable(s) {unknown}")
-        reals = {self.variables[n].valueReference: float(x) for n, x in values.items() if self.variables[n].type == "Real"}
-        bools = {self.variables[n].valueReference: bool(x) for n, x in values.items() if self.variables[n].type == "Boolean"}
+        reals = {
+            self.variables[n].valueReference: float(x) for n, x in values.items() if self.variables[n].type == "Real"
+        }
+        bools = {
+            self.variables[n].valueReference: bool(x) for n, x in values.items() if self.variables[n].type == "Boolean"
+        }
         if bools:
             self._call(self._fmu.setBoolean, list(bools), list(bools.values()))
         if reals:

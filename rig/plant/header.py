@@ -48,15 +48,11 @@ def variables_header(info: ModelInfo) -> str:
     for v in vs:
         start = float(v.start) if v.start is not None else 0.0
         boolean = "true" if v.type == "boolean" else "false"
-        lines.append(
-            f'    [VR_{v.c_name}] = {{"{v.name}", {_KIND[(v.kind, v.tunable)]}, {boolean}, {start!r}}},'
-        )
+        lines.append(f'    [VR_{v.c_name}] = {{"{v.name}", {_KIND[(v.kind, v.tunable)]}, {boolean}, {start!r}}},')
     lines += [
         "};",
         "",
-        "static const ValueReference STATE_VR[N_STATES] = {"
-        + ", ".join(f"VR_{s.c_name}" for s in info.states)
-        + "};",
+        "static const ValueReference STATE_VR[N_STATES] = {" + ", ".join(f"VR_{s.c_name}" for s in info.states) + "};",
         "static const ValueReference DERIVATIVE_VR[N_STATES] = {"
         + ", ".join(f"VR_{d.c_name}" for d in info.derivatives)
         + "};",

@@ -102,4 +102,4 @@ def load_model_info(path: Path) -> ModelInfo:
 
 
 def _derivative_unit(unit: str | None) -> str | None:
-    return {"m": "m/s", "rad": "rad/s", "m/s": "m/s2", "rad/s": "rad/s2"}.get(unit or "", None)
+    return {"m": "m/s", "rad": "rad/s", "m/s": "m/s2", "rad/s": "rad/s2"}.get(unit or "")

@@ -42,7 +42,7 @@ class LineFile:
         self.path = Path(path)
         self.error: RecordError | None = None
         try:
-            self._file = open(self.path, "wb")  # noqa: SIM115 - closed by close(), however the run ends
+            self._file = open(self.path, "wb")
         except OSError as e:
             raise write_error(self.path, e) from None
         if header is not None:

@@ -103,8 +103,21 @@ class Metrics:
 
     def plant_step(self, t: float, plant: Mapping[str, float], v_ref: float, theta_ref: float) -> None:
         """One plant sample: `plant` maps at least SIGNALS to values (booleans as bool or 0/1)."""
-        self._steps.append((t, plant["alpha"], plant["theta"], plant["v"], plant["tau_L"], plant["tau_R"],
-                            plant["friction_use"], plant["slipping"], plant["fallen"], v_ref, theta_ref))  # fmt: skip
+        self._steps.append(
+            (
+                t,
+                plant["alpha"],
+                plant["theta"],
+                plant["v"],
+                plant["tau_L"],
+                plant["tau_R"],
+                plant["friction_use"],
+                plant["slipping"],
+                plant["fallen"],
+                v_ref,
+                theta_ref,
+            )
+        )
         if len(self._steps) >= BLOCK:
             self._fold_steps()
 
@@ -119,7 +132,9 @@ class Metrics:
     ) -> None:
         """One frame on the bus at time t (run time: simulated in lockstep). A frame earlier than
         the current window (out of order) counts in the current window."""
-        self._frames.append((t, _frame_bits(dlc, is_remote, is_error, is_extended_id), -1 if is_error else arbitration_id))
+        self._frames.append(
+            (t, _frame_bits(dlc, is_remote, is_error, is_extended_id), -1 if is_error else arbitration_id)
+        )
         if len(self._frames) >= BLOCK:
             self._fold_frames()
 

@@ -61,8 +61,11 @@ def fault_windows(summary: Mapping[str, Any], t_end: float) -> list[FaultWindow]
     """summary.json's injected faults that began within the run, each ending at its t_end or,
     without one (a fault to the end of the run), at t_end."""
     injected = (summary.get("faults") or {}).get("injected") or []
-    return [FaultWindow(f["fault"], f["t_start"], min(t_end, f["t_end"] if f["t_end"] is not None else math.inf))
-            for f in injected if f["t_start"] <= t_end]  # fmt: skip
+    return [
+        FaultWindow(f["fault"], f["t_start"], min(t_end, f["t_end"] if f["t_end"] is not None else math.inf))
+        for f in injected
+        if f["t_start"] <= t_end
+    ]
 
 
 def shade_faults(ax: Axes, windows: Sequence[FaultWindow]) -> None:
@@ -79,10 +82,21 @@ def fault_legend(ax: Axes, windows: Sequence[FaultWindow]) -> None:
     once for the whole figure, clear of the curves and of the panel's own legend."""
     if not windows:
         return
-    handles = [Patch(color=_colour(i), alpha=FAULT_ALPHA) if w.end > w.start
-               else Line2D([], [], color=_colour(i), linewidth=2.0) for i, w in enumerate(windows)]  # fmt: skip
-    legend = ax.legend(handles, [f"fault {w.label}" for w in windows], loc="lower left", bbox_to_anchor=(0.0, 1.02),
-                       borderaxespad=0.0, ncols=min(len(windows), 3), fontsize=8)  # fmt: skip
+    handles = [
+        Patch(color=_colour(i), alpha=FAULT_ALPHA)
+        if w.end > w.start
+        else Line2D([], [], color=_colour(i), linewidth=2.0)
+        for i, w in enumerate(windows)
+    ]
+    legend = ax.legend(
+        handles,
+        [f"fault {w.label}" for w in windows],
+        loc="lower left",
+        bbox_to_anchor=(0.0, 1.02),
+        borderaxespad=0.0,
+        ncols=min(len(windows), 3),
+        fontsize=8,
+    )
     legend.set_gid("faults")
     ax.add_artist(legend)  # kept when the panel's own legend is made
     legend.set_clip_on(False)  # add_artist clips it to the panel, which would leave it out of the layout
@@ -148,8 +162,15 @@ def draw_events(ax: Axes, events: Sequence[Mapping[str, Any]], t_end: float) -> 
         if bars:
             ax.broken_barh(bars, (y - 0.3, 0.6), color=colour, gid=f"events {row.label}")
         if instants:
-            ax.plot(instants, [y] * len(instants), "|", color=colour, markersize=10, markeredgewidth=1.5,
-                    gid=f"events {row.label}")  # fmt: skip
+            ax.plot(
+                instants,
+                [y] * len(instants),
+                "|",
+                color=colour,
+                markersize=10,
+                markeredgewidth=1.5,
+                gid=f"events {row.label}",
+            )
         labels.append(f"{row.label} ({len(instants) + len(bars)})")
     ax.set_yticks(range(len(EVENT_ROWS)), labels[::-1], fontsize=8)
     ax.set_ylim(-0.6, len(EVENT_ROWS) - 0.4)
@@ -168,15 +189,24 @@ def draw_lateness(ax: Axes, realtime: Mapping[str, Any] | None, policy: str) -> 
     ax.barh(names, [max(v, floor) for v in values], color="C0", height=0.6)
     for y, v in enumerate(values):
         ax.text(max(v, floor), y, f" {_duration_us(v)}", va="center", fontsize=8)
-    ax.axvline(realtime["step_us"], color="red", linestyle=":", linewidth=1.0,
-               label=f"one step ({_duration_us(realtime['step_us'])}): the deadline")  # fmt: skip
+    ax.axvline(
+        realtime["step_us"],
+        color="red",
+        linestyle=":",
+        linewidth=1.0,
+        label=f"one step ({_duration_us(realtime['step_us'])}): the deadline",
+    )
     ax.set_xscale("log")
     ax.set_xlim(left=floor, right=max(*values, realtime["step_us"]) * 5)  # room for the values' text
     ax.invert_yaxis()
     ax.set_xlabel("lateness of a step's start [us] (per-step lateness is not in the record: summary figures)")
     steps, overruns = realtime["steps"], realtime["overruns"]
-    ax.set_title(f"real time: {overruns} of {steps} steps overran ({overruns / steps:.1%}), "
-                 f"{realtime['skipped_steps']} skipped; overrun policy {policy}", fontsize=9, loc="left")  # fmt: skip
+    ax.set_title(
+        f"real time: {overruns} of {steps} steps overran ({overruns / steps:.1%}), "
+        f"{realtime['skipped_steps']} skipped; overrun policy {policy}",
+        fontsize=9,
+        loc="left",
+    )
 
 
 def _duration_us(us: float) -> str:

@@ -144,8 +144,11 @@ class RunReader:
         heartbeats = {side: f"Axis{node}_Heartbeat" for side, node in db.drive_nodes().items()}
         armed = {side: db.choice(name, "Axis_State", "CLOSED_LOOP_CONTROL") for side, name in heartbeats.items()}
         streams = self.messages(list(heartbeats.values()))
-        return [side for side, name in heartbeats.items()
-                if not any(v["Axis_State"] == armed[side] for _, v in streams[name])]  # fmt: skip
+        return [
+            side
+            for side, name in heartbeats.items()
+            if not any(v["Axis_State"] == armed[side] for _, v in streams[name])
+        ]
 
     def _decode(self, ids: set[int] | None) -> dict[str, Stream]:
         """The bus log's data frames with these IDs (all when None), decoded, by message name."""

@@ -92,8 +92,14 @@ class Reduced:
         return self.envelopes[name]
 
 
-def reduce_plant(path: Path, scenario: Scenario, columns: Sequence[str], derived: Sequence[str] = (),
-                 max_points: int = MAX_POINTS, block_rows: int = BLOCK_ROWS) -> Reduced:  # fmt: skip
+def reduce_plant(
+    path: Path,
+    scenario: Scenario,
+    columns: Sequence[str],
+    derived: Sequence[str] = (),
+    max_points: int = MAX_POINTS,
+    block_rows: int = BLOCK_ROWS,
+) -> Reduced:
     """`columns` of plant.csv and the DERIVED signals `derived`, read and reduced a block of rows at
     a time. Blocks hold whole buckets, so the envelope is the one of the whole series; each block
     after the first starts with the previous one's last row, for the rates' backward difference.
@@ -203,18 +209,62 @@ TRAJECTORY = Panel("trajectory", "y [m]", (Line("x"), Line("y")), xy=True)
 # backstepping input, which the torque rate shows to be smooth, and this project's LeanPlan if on.
 CONTROLLER_PANELS: dict[str, tuple[Panel, ...]] = {
     "li_zhang": (
-        Panel("heading_error", "heading error [deg] (Fig. 3)", (_d("heading_error", "theta - theta_d", DEG), _c("e_theta", "law's e_theta", DEG, "--"))),
-        Panel("tilt_error", "tilt error [deg] (Fig. 4)", (Line("alpha", label="alpha - alpha_d (plant)", scale=DEG), _c("e_alpha", "law's e_alpha (measured)", DEG, "--"))),
-        Panel("force_error", "force [N] (Fig. 7)", (_c("lambda_e", "lambda_e (law)"), _c("F_lat_model", "lateral force (law's model)", style="--"), Line("F_lat", label="F_lat (plant)", style=":"))),
+        Panel(
+            "heading_error",
+            "heading error [deg] (Fig. 3)",
+            (_d("heading_error", "theta - theta_d", DEG), _c("e_theta", "law's e_theta", DEG, "--")),
+        ),
+        Panel(
+            "tilt_error",
+            "tilt error [deg] (Fig. 4)",
+            (
+                Line("alpha", label="alpha - alpha_d (plant)", scale=DEG),
+                _c("e_alpha", "law's e_alpha (measured)", DEG, "--"),
+            ),
+        ),
+        Panel(
+            "force_error",
+            "force [N] (Fig. 7)",
+            (
+                _c("lambda_e", "lambda_e (law)"),
+                _c("F_lat_model", "lateral force (law's model)", style="--"),
+                Line("F_lat", label="F_lat (plant)", style=":"),
+            ),
+        ),
         Panel("force_loop", "force loop output [N]", (_c("tau_b", "tau_b (54), projected out"),)),
         Panel("adaptation", "adaptive c_i [1]", tuple(_c(f"c{i}", f"c{i}") for i in range(1, 7))),
         TRAJECTORY,
     ),
     "dao": (
-        Panel("position_error", "position error [m]", (_d("position_error", "s - s_ref"), _c("x_e", "law's x_e = x - x_d", 1.0, "--"), _c("x_d", "LeanPlan's x_d - s_ref", 1.0, ":"))),
-        Panel("planned_lean", "tilt [deg]", (Line("alpha", label="alpha", scale=DEG), _c("alpha_d", "LeanPlan's alpha_d (0: no plan)", DEG, "--"))),
-        Panel("torque_rate", "torque rate [N m/s]", (_d("tau_L_rate", "d tau_L/dt"), _d("tau_R_rate", "d tau_R/dt", style="--"))),
-        Panel("virtual_input", "virtual input u [m/s^2]", (_c("u", "u applied"), _c("u_lyap", "u (35)", style=":"), _c("u_bar", "u_bar (36)", style=":"), _c("u3", "u3 (37)", style="--"))),
+        Panel(
+            "position_error",
+            "position error [m]",
+            (
+                _d("position_error", "s - s_ref"),
+                _c("x_e", "law's x_e = x - x_d", 1.0, "--"),
+                _c("x_d", "LeanPlan's x_d - s_ref", 1.0, ":"),
+            ),
+        ),
+        Panel(
+            "planned_lean",
+            "tilt [deg]",
+            (Line("alpha", label="alpha", scale=DEG), _c("alpha_d", "LeanPlan's alpha_d (0: no plan)", DEG, "--")),
+        ),
+        Panel(
+            "torque_rate",
+            "torque rate [N m/s]",
+            (_d("tau_L_rate", "d tau_L/dt"), _d("tau_R_rate", "d tau_R/dt", style="--")),
+        ),
+        Panel(
+            "virtual_input",
+            "virtual input u [m/s^2]",
+            (
+                _c("u", "u applied"),
+                _c("u_lyap", "u (35)", style=":"),
+                _c("u_bar", "u_bar (36)", style=":"),
+                _c("u3", "u3 (37)", style="--"),
+            ),
+        ),
         Panel("phase", "phase [1]", (_c("phase", "1: (35), 2: (36)-(37)"),)),
         TRAJECTORY,
     ),
@@ -223,7 +273,11 @@ CONTROLLER_PANELS: dict[str, tuple[Panel, ...]] = {
         TRAJECTORY,
     ),
     "pid": (
-        Panel("tilt_setpoint", "tilt [deg]", (Line("alpha", label="alpha", scale=DEG), _c("alpha_sp", "set-point", DEG, "--"))),
+        Panel(
+            "tilt_setpoint",
+            "tilt [deg]",
+            (Line("alpha", label="alpha", scale=DEG), _c("alpha_sp", "set-point", DEG, "--")),
+        ),
         TRAJECTORY,
     ),
 }
@@ -254,8 +308,11 @@ def draw_report(folder: Path, scenario: Scenario, metrics: Metrics | None) -> tu
     internals = record.controller.read() if record.controller is not None else None
     panels = CONTROLLER_PANELS.get(law, ()) if internals is not None else ()
     lines = [line for p in panels for line in p.lines]
-    columns = [*COLUMNS, *(c for c in OPTIONAL_COLUMNS if c in header),
-               *(x.column for x in lines if x.source == "plant" and x.column in header)]  # fmt: skip
+    columns = [
+        *COLUMNS,
+        *(c for c in OPTIONAL_COLUMNS if c in header),
+        *(x.column for x in lines if x.source == "plant" and x.column in header),
+    ]
     derived = [x.column for x in lines if x.source == "derived"]
     plant = reduce_plant(record.plant.path, scenario, list(dict.fromkeys(columns)), list(dict.fromkeys(derived)))
 

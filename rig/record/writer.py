@@ -45,7 +45,7 @@ import sys
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import ExitStack
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 from types import TracebackType
 from typing import Any
@@ -69,7 +69,7 @@ _ROWS_ONLY = pacsv.WriteOptions(include_header=False, quoting_style="none")
 
 def run_folder(scenario_name: str, root: Path = Path("runs")) -> Path:
     """A new folder name `root/<UTC YYYYmmdd-HHMMSS>-<scenario>`, suffixed -2, -3... if taken."""
-    stamp = datetime.now(timezone.utc).strftime("%Y%m%d-%H%M%S")
+    stamp = datetime.now(UTC).strftime("%Y%m%d-%H%M%S")
     base = root / f"{stamp}-{re.sub(r'[^A-Za-z0-9_.-]+', '-', scenario_name)}"
     folder, n = base, 1
     while folder.exists():
@@ -106,7 +106,7 @@ class RunRecord:
         self.rows = self.frames = self.events = 0
         self.sim_time: float | None = None
         self._flushed_at = 0.0
-        self._started_utc = datetime.now(timezone.utc).isoformat(timespec="seconds")
+        self._started_utc = datetime.now(UTC).isoformat(timespec="seconds")
         self._started = time.monotonic()
         self._summary: dict[str, Any] | None = None
         self._bus_log_error: RecordError | None = None  # the failed write that ended the bus log
@@ -162,8 +162,9 @@ class RunRecord:
         if self._rows:
             block = np.array(self._rows, dtype=float)
             self._rows = []
-            table = pa.Table.from_arrays([pa.array(block[:, i]) for i in range(block.shape[1])],
-                                         names=["time", *self.columns])  # fmt: skip
+            table = pa.Table.from_arrays(
+                [pa.array(block[:, i]) for i in range(block.shape[1])], names=["time", *self.columns]
+            )
             sink = pa.BufferOutputStream()
             pacsv.write_csv(table, sink, write_options=_ROWS_ONLY)
             self._csv.write(memoryview(sink.getvalue()), flush=True)
@@ -287,8 +288,11 @@ class RunRecord:
         try:
             replace_file(path, lambda partial: partial.write_text(text))
         except RecordError as e:
-            print(f"wiprig: {e}; the run ended {self._summary['status']}"
-                  + (f": {self._summary['error']}" if self._summary.get("error") else ""), file=sys.stderr)  # fmt: skip
+            print(
+                f"wiprig: {e}; the run ended {self._summary['status']}"
+                + (f": {self._summary['error']}" if self._summary.get("error") else ""),
+                file=sys.stderr,
+            )
 
 
 def _message(e: Exception) -> str:

@@ -60,7 +60,9 @@ def _locate(name_or_path: str | Path) -> Path:
         return path
     path = SCENARIOS / f"{text}.toml"
     if not path.is_file():
-        raise ScenarioError(f"unknown scenario {text!r}: the rig has {list_scenarios()}, or give a path to a .toml file")
+        raise ScenarioError(
+            f"unknown scenario {text!r}: the rig has {list_scenarios()}, or give a path to a .toml file"
+        )
     return path
 
 
@@ -129,5 +131,8 @@ def scenario_warnings(scenario: Scenario) -> list[str]:
     """What is allowed but almost certainly not meant: a fault whose window starts at or after
     the end of the run never acts (a 60 s fault in a 20 s run is accepted, and said here)."""
     end = scenario.rig.duration
-    return [f"fault {format_fault(f)} starts at {f.t_start:g} s, after the run's end at {end:g} s: it never acts"
-            for f in scenario.fault if f.t_start >= end]  # fmt: skip
+    return [
+        f"fault {format_fault(f)} starts at {f.t_start:g} s, after the run's end at {end:g} s: it never acts"
+        for f in scenario.fault
+        if f.t_start >= end
+    ]

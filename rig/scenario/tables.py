@@ -72,7 +72,9 @@ def _plant_table() -> type[_Table]:
         if v.kind == "parameter":
             unit = f" [{v.unit}]" if v.unit else ""
             fields[v.name] = (bool if v.type == "boolean" else float, Field(v.start, description=v.description + unit))
-    return create_model("PlantParameters", __base__=_Table, __doc__="The FMU's parameters, defaulting to its start values.", **fields)
+    return create_model(
+        "PlantParameters", __base__=_Table, __doc__="The FMU's parameters, defaulting to its start values.", **fields
+    )
 
 
 PlantParameters = _plant_table()
@@ -258,7 +260,9 @@ class RigTable(_Table):
     seed: NonNegativeInt = 0  # of every random draw (sensor noise)
     command_latency: NonNegativeFloat = 0.0  # lockstep: delay from a command frame to the plant input [s]
     lockstep_timeout: PositiveFloat = 1.0  # lockstep: wall-clock wait for the controller [s]
-    start_timeout: PositiveFloat = 30.0  # lockstep, controller in another process: wall-clock wait for its first frame [s]
+    start_timeout: PositiveFloat = (
+        30.0  # lockstep, controller in another process: wall-clock wait for its first frame [s]
+    )
     overrun: Literal["catch-up", "skip", "re-anchor"] = "catch-up"  # realtime: what a late step does
     telemetry: bool = True  # publish over Zenoh (where: the run's TelemetryConfig, loopback by default)
 
@@ -270,7 +274,9 @@ class RigTable(_Table):
 
 
 class ControllerTable(_Table):
-    name: str = "lqr"  # a law (controllers.laws: a shipped name, an entry point, module:Class, file.py:Class) or "external"
+    name: str = (
+        "lqr"  # a law (controllers.laws: a shipped name, an entry point, module:Class, file.py:Class) or "external"
+    )
     rate_hz: PositiveFloat = 200.0
     params: dict[str, Any] = {}  # passed to the controller as is
     stop_sending_at: NonNegativeFloat | None = None  # the node goes silent then (a crash), for watchdog tests [s]
@@ -287,7 +293,7 @@ class ControllerTable(_Table):
         return self
 
 
-class Scenario(_Table):
+class Scenario(_Table):  # noqa: PLW1641 - pydantic models are not hashed: equality by value only
     name: str = Field(min_length=1)
     description: str = ""
     plant: PlantParameters = PlantParameters()  # type: ignore[valid-type]

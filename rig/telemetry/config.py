@@ -36,7 +36,6 @@ _EVENT_QUEUE_KEY = "transport/link/tx/queue/size/interactive_high"  # the events
 EVENT_QUEUE_BATCHES = 16
 
 
-
 @dataclass
 class TelemetryConfig:
     """Where and how the rig publishes.
@@ -223,7 +222,6 @@ def key_chunk(text: str, what: str) -> str:
     return text
 
 
-
 def zenoh_message(error: BaseException | None) -> str:
     """Zenoh's error text without the Rust source locations it appends (`at /.../lib.rs:1507.`)
     and its JSON5 wrapping: what a user needs is what was wrong, in one line."""
@@ -258,6 +256,7 @@ def _bump(endpoint: str) -> str:
         return endpoint
     shown = f"[{host}]" if ":" in host else host
     return f"{proto}/{shown}:{port + 1}{suffix}"
+
 
 if __name__ == "__main__":  # python -m rig.telemetry.config: the resolved default Zenoh config
     print(json.dumps(config_json(TelemetryConfig()), indent=2, sort_keys=True))

@@ -163,8 +163,16 @@ class Telemetry:
     exception text caught.
     """
 
-    def __init__(self, session: zenoh.Session, cfg: TelemetryConfig, rig_id: str, endpoints: list[str],
-                 scenario_toml: str | None, scenario_name: str | None, role: str) -> None:  # fmt: skip
+    def __init__(
+        self,
+        session: zenoh.Session,
+        cfg: TelemetryConfig,
+        rig_id: str,
+        endpoints: list[str],
+        scenario_toml: str | None,
+        scenario_name: str | None,
+        role: str,
+    ) -> None:
         self.session = session
         self.cfg = cfg
         self.rig_id = rig_id
@@ -190,8 +198,15 @@ class Telemetry:
     # -- opening ----------------------------------------------------------------------------------
 
     @classmethod
-    def open(cls, cfg: TelemetryConfig, rig_id: str, scenario_toml: str | None = None, *,
-             scenario_name: str | None = None, role: Literal["rig", "node"] = "rig") -> Telemetry | NullTelemetry:  # fmt: skip
+    def open(
+        cls,
+        cfg: TelemetryConfig,
+        rig_id: str,
+        scenario_toml: str | None = None,
+        *,
+        scenario_name: str | None = None,
+        role: Literal["rig", "node"] = "rig",
+    ) -> Telemetry | NullTelemetry:
         """Open the session and declare everything up front (a NullTelemetry when cfg.enabled is False).
 
         role "rig": publishers for plant, inputs, bus, timing, events, the
@@ -224,8 +239,9 @@ class Telemetry:
         p = zenoh.Priority
         wanted: dict[str, tuple[zenoh.Priority, bool]] = {"events": (p.INTERACTIVE_HIGH, False)}
         if self.role == "rig":
-            wanted.update(plant=(p.DATA, False), inputs=(p.DATA, False), bus=(p.DATA_LOW, False),
-                          timing=(p.DATA_LOW, False))  # fmt: skip
+            wanted.update(
+                plant=(p.DATA, False), inputs=(p.DATA, False), bus=(p.DATA_LOW, False), timing=(p.DATA_LOW, False)
+            )
         for key, (priority, express) in wanted.items():
             self._pubs[key] = self.session.declare_publisher(
                 f"{self.prefix}/{key}", encoding=JSON, congestion_control=drop, priority=priority, express=express
@@ -268,9 +284,12 @@ class Telemetry:
     def _publisher(self, key: str) -> zenoh.Publisher:
         """A publisher declared on first use (controller/<name>)."""
         key_chunk(key.removeprefix("controller/"), "controller name")
-        pub = self.session.declare_publisher(f"{self.prefix}/{key}", encoding=JSON,
-                                             congestion_control=zenoh.CongestionControl.DROP,
-                                             priority=zenoh.Priority.DATA)  # fmt: skip
+        pub = self.session.declare_publisher(
+            f"{self.prefix}/{key}",
+            encoding=JSON,
+            congestion_control=zenoh.CongestionControl.DROP,
+            priority=zenoh.Priority.DATA,
+        )
         self._pubs[key] = pub
         return pub
 
@@ -334,8 +353,13 @@ class Telemetry:
 
     def stats(self) -> dict[str, Any]:
         """Counters for a run summary."""
-        return {"enabled": True, "endpoints": list(self.endpoints), "published": dict(self.published),
-                "errors": dict(self.errors), "last_error": self.last_error}  # fmt: skip
+        return {
+            "enabled": True,
+            "endpoints": list(self.endpoints),
+            "published": dict(self.published),
+            "errors": dict(self.errors),
+            "last_error": self.last_error,
+        }
 
     def close(self, t: float | None = None, **details: Any) -> None:
         """Send the final run_end event (role rig, unless one was sent), then undeclare and close. Idempotent."""

@@ -40,22 +40,40 @@ ONCE_SETTLE = 3.0  # --once: stop this long after the last new key once somethin
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--connect", action="append", metavar="ENDPOINT", default=None,
-                   help=f"Zenoh endpoint of the rig or a router (repeatable; default {DEFAULT_CONNECT})")
+    p.add_argument(
+        "--connect",
+        action="append",
+        metavar="ENDPOINT",
+        default=None,
+        help=f"Zenoh endpoint of the rig or a router (repeatable; default {DEFAULT_CONNECT})",
+    )
     p.add_argument("--zenoh-config", type=Path, metavar="FILE", help="Zenoh JSON5 config file (TLS, ACL, ...)")
-    p.add_argument("--mode", choices=("peer", "client"), default=None,
-                   help="Zenoh mode (default peer; use client through a router)")
+    p.add_argument(
+        "--mode",
+        choices=("peer", "client"),
+        default=None,
+        help="Zenoh mode (default peer; use client through a router)",
+    )
     p.add_argument("--rig", metavar="ID", help="rig id (default: the first rig seen alive)")
     p.add_argument("--record", type=Path, metavar="FILE", help="record every sample to FILE (.csv or .parquet)")
     p.add_argument("--once", action="store_true", help="print one sample of each key as JSON lines and exit")
     p.add_argument("--query-scenario", action="store_true", help="print the running scenario (TOML) and exit")
-    p.add_argument("--timeout", type=float, default=10.0, metavar="S",
-                   help="--once / --query-scenario: give up after S seconds, exit 1 if nothing came (default 10)")
+    p.add_argument(
+        "--timeout",
+        type=float,
+        default=10.0,
+        metavar="S",
+        help="--once / --query-scenario: give up after S seconds, exit 1 if nothing came (default 10)",
+    )
     p.add_argument("--duration", type=float, default=None, metavar="S", help="stop the live view after S seconds")
     p.add_argument("--exit-on-end", action="store_true", help="stop when the rig's run ends (run_end or token gone)")
     p.add_argument("--refresh", type=float, default=4.0, metavar="HZ", help="live view refresh rate (default 4)")
-    p.add_argument("--convert-spool", type=Path, metavar="SPOOL",
-                   help="convert a left-over FILE.partial.jsonl spool to --record FILE and exit")  # fmt: skip
+    p.add_argument(
+        "--convert-spool",
+        type=Path,
+        metavar="SPOOL",
+        help="convert a left-over FILE.partial.jsonl spool to --record FILE and exit",
+    )
 
 
 # -- the session ------------------------------------------------------------------------------
@@ -177,8 +195,9 @@ class Watcher:
         self.rig = rig
         self.status = "connected"
         self._subs.append(self.session.declare_subscriber(f"wiprig/{rig}/**", self._on_sample))
-        self._subs.append(self.session.liveliness().declare_subscriber(f"wiprig/{rig}/alive", self._on_token,
-                                                                       history=True))  # fmt: skip
+        self._subs.append(
+            self.session.liveliness().declare_subscriber(f"wiprig/{rig}/alive", self._on_token, history=True)
+        )
 
     def _on_sample(self, sample: Any) -> None:  # a Zenoh thread: hand over and return
         self.q.put((str(sample.key_expr), sample.payload.to_string()))
@@ -354,14 +373,27 @@ def view_rows(w: Watcher) -> list[tuple[str, str]]:
         ("heading theta", _fmt(_value(w, "plant", "theta"), deg, 1, " deg")),
         ("speed v", _fmt(_value(w, "plant", "v"), 1, 3, " m/s")),
         ("torques L / R", f"{_fmt(torque('L'), unit=' N m')} / {_fmt(torque('R'), unit=' N m')}"),
-        ("bus load", (f"{_fmt(bus.get('load'), 100, 1, ' %')}   frames {_fmt(bus.get('frames'), digits=0)}  "
-                      f"errors {_fmt(bus.get('errors'), digits=0)}")),
-        ("lateness", (f"{_fmt(lateness, digits=0, unit=' us')}  (max {_fmt(late_max, digits=0, unit=' us')})  "
-                      f"rtf {_fmt(timing.get('rtf'), digits=3)}")),
+        (
+            "bus load",
+            (
+                f"{_fmt(bus.get('load'), 100, 1, ' %')}   frames {_fmt(bus.get('frames'), digits=0)}  "
+                f"errors {_fmt(bus.get('errors'), digits=0)}"
+            ),
+        ),
+        (
+            "lateness",
+            (
+                f"{_fmt(lateness, digits=0, unit=' us')}  (max {_fmt(late_max, digits=0, unit=' us')})  "
+                f"rtf {_fmt(timing.get('rtf'), digits=3)}"
+            ),
+        ),
         ("last event", f"{ev['name']} at {_fmt(ev.get('t'), digits=3)} s ({ev.get('source')})" if ev else "-"),
-        ("samples", "  ".join(f"{k} {n}" + (f" (-{w.lost[k]})" if w.lost[k] else "") for k, n in sorted(w.counts.items()))
-                    or "-"),
-    ]  # fmt: skip
+        (
+            "samples",
+            "  ".join(f"{k} {n}" + (f" (-{w.lost[k]})" if w.lost[k] else "") for k, n in sorted(w.counts.items()))
+            or "-",
+        ),
+    ]
     return rows
 
 

@@ -10,7 +10,8 @@ hardware on it: `--rig-interface socketcan --rig-channel vcan0`,
 `--rig-controller external` (the device under test is already on the bus) or
 `--rig-controller "cmd:python -m controllers --interface socketcan --channel vcan0 {scenario}"`
 (a process started for each run; `{scenario}` becomes `--scenario NAME --set ...` with the
-test's scenario and overrides, for a controller that reads them as `python -m controllers` does). Each run's record path and summary figures
+test's scenario and overrides, for a controller that reads them as `python -m controllers` does).
+Each run's record path and summary figures
 are attached to the test report (JUnit XML properties); the records of failed
 tests are kept under `--rig-records` (default `rig-records/`).
 """
@@ -27,10 +28,11 @@ from pathlib import Path
 
 import pytest
 
-from rig.loop.run import run_scenario
 from rig.errors import WiprigError
+from rig.loop.run import run_scenario
 from rig.scenario import load_scenario, with_faults
 from rig.testing.assertions import Run
+from rig.testing.campaign import rig_campaign  # noqa: F401 - the plugin's second fixture: campaigns as tests
 
 COMMAND_READY = 300.0  # s a controller process may take to say it is on the bus (imports in a slow guest)
 
@@ -40,8 +42,11 @@ def pytest_addoption(parser: pytest.Parser) -> None:
     g.addoption("--rig-interface", default=None, help="python-can interface for rig runs (default: the scenario's)")
     g.addoption("--rig-channel", default=None, help="bus channel for rig runs (e.g. vcan0)")
     g.addoption("--rig-mode", default=None, choices=["lockstep", "realtime"], help="rig mode for rig runs")
-    g.addoption("--rig-controller", default=None,
-                help="controller: a name (in-process), 'external', or 'cmd:COMMAND' started for each run")  # fmt: skip
+    g.addoption(
+        "--rig-controller",
+        default=None,
+        help="controller: a name (in-process), 'external', or 'cmd:COMMAND' started for each run",
+    )
     g.addoption("--rig-records", default="rig-records", help="where the records of failed tests are kept")
 
 
@@ -77,9 +82,11 @@ def rig_run(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Callable
             s = with_faults(load_scenario(name, [*given, *cli]), fault_texts)
             if controller and controller.startswith("cmd:"):
                 if s.bus.interface == "virtual":
-                    raise WiprigError(f"--rig-controller {controller!r} starts a process, which cannot reach the rig's "
-                                      "in-process virtual bus: give --rig-interface socketcan --rig-channel vcan0 "
-                                      "(or another bus both processes share)")  # fmt: skip
+                    raise WiprigError(
+                        f"--rig-controller {controller!r} starts a process, which cannot reach the rig's "
+                        "in-process virtual bus: give --rig-interface socketcan --rig-channel vcan0 "
+                        "(or another bus both processes share)"
+                    )
                 args = ["--scenario", str(name), *(a for o in [*given, *cli] for a in ("--set", o))]
                 proc = start_controller(shlex.split(controller[4:].replace("{scenario}", shlex.join(args))))
             result = run_scenario(s, controller="external" if proc else None, out=folder)
@@ -119,7 +126,9 @@ def start_controller(command: list[str]) -> subprocess.Popen:
         if line.startswith("controller "):
             return proc
         if not line and proc.poll() is not None:
-            raise WiprigError(f"controller command {shlex.join(command)} exited with {proc.returncode} before it was ready")
+            raise WiprigError(
+                f"controller command {shlex.join(command)} exited with {proc.returncode} before it was ready"
+            )
     proc.kill()
     raise WiprigError(f"controller command {shlex.join(command)} was not ready within {COMMAND_READY:g} s")
 
@@ -128,8 +137,13 @@ def _attach(request: pytest.FixtureRequest, i: int, folder: Path, summary: dict)
     """The run's record and headline figures as JUnit properties; a figure the summary does not
     have (null: the tilt of a run no longer than the settling time) is attached as None."""
     m = summary.get("metrics") or {}
-    props = {"record": str(folder), "status": summary["status"], "fell": m.get("fell"),
-             "tilt_max": (m.get("tilt") or {}).get("max"), "bus_load_worst": (m.get("bus") or {}).get("load_worst"),
-             "real_time_factor": summary.get("real_time_factor")}  # fmt: skip
+    props = {
+        "record": str(folder),
+        "status": summary["status"],
+        "fell": m.get("fell"),
+        "tilt_max": (m.get("tilt") or {}).get("max"),
+        "bus_load_worst": (m.get("bus") or {}).get("load_worst"),
+        "real_time_factor": summary.get("real_time_factor"),
+    }
     for key, value in props.items():
         request.node.user_properties.append((f"rig_run{i}_{key}", value))

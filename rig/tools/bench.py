@@ -77,11 +77,18 @@ class Plan:
     sweep_s: float  # bus-load sweep: simulated seconds (lockstep load is deterministic: one run)
 
 
-FULL = Plan(repeats=5, bare_steps=20_000, loop_s=10.0, realtime_s=10.0, scale_s=(10.0, 100.0, 1000.0),
-            scale_repeats=1, sweep_s=5.0)  # fmt: skip
-QUICK = Plan(repeats=3, bare_steps=2_000, loop_s=2.0, realtime_s=2.0, scale_s=(2.0, 5.0, 10.0),
-             scale_repeats=1, sweep_s=1.0)  # fmt: skip
-
+FULL = Plan(
+    repeats=5,
+    bare_steps=20_000,
+    loop_s=10.0,
+    realtime_s=10.0,
+    scale_s=(10.0, 100.0, 1000.0),
+    scale_repeats=1,
+    sweep_s=5.0,
+)
+QUICK = Plan(
+    repeats=3, bare_steps=2_000, loop_s=2.0, realtime_s=2.0, scale_s=(2.0, 5.0, 10.0), scale_repeats=1, sweep_s=1.0
+)
 
 
 # -- the measurements -----------------------------------------------------------------------------
@@ -93,8 +100,9 @@ def bare_plant(steps: int) -> float:
     path = str(fmu_path(2))
     md = read_model_description(path)
     unzipdir = extract(path)
-    fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzipdir, modelIdentifier=md.coSimulation.modelIdentifier,
-                    instanceName="bench")  # fmt: skip
+    fmu = FMU2Slave(
+        guid=md.guid, unzipDirectory=unzipdir, modelIdentifier=md.coSimulation.modelIdentifier, instanceName="bench"
+    )
     vr = {v.name: v.valueReference for v in md.modelVariables}
     inputs = [vr[n] for n in INPUTS]
     outputs = [v for v in md.modelVariables if v.causality == "output"]
@@ -128,8 +136,9 @@ class _PeerController:
         self.s = scenario
         self.input_vrs = input_vrs
         self.every = round(1.0 / (scenario.controller.rate_hz * scenario.rig.step))
-        self.law = lqr_feedback(scenario.plant.model_dump(), period=1.0 / scenario.controller.rate_hz,
-                                reference=self._reference)  # fmt: skip
+        self.law = lqr_feedback(
+            scenario.plant.model_dump(), period=1.0 / scenario.controller.rate_hz, reference=self._reference
+        )
         self.tau = (0.0, 0.0)
         self.steps = 0
         self.columns: list[str] | None = None
@@ -163,9 +172,17 @@ def peer(scenario: Scenario) -> float:
     vr = {v.name: v.valueReference for v in md.modelVariables}
     loop = _PeerController(scenario, [vr[n] for n in INPUTS])
     step = scenario.rig.step
-    result = simulate_fmu(path, fmi_type="CoSimulation", start_time=0.0, stop_time=scenario.rig.duration,
-                          step_size=step, output_interval=step, start_values=scenario.plant.model_dump(),
-                          step_finished=loop, model_description=md)  # fmt: skip
+    result = simulate_fmu(
+        path,
+        fmi_type="CoSimulation",
+        start_time=0.0,
+        stop_time=scenario.rig.duration,
+        step_size=step,
+        output_interval=step,
+        start_values=scenario.plant.model_dump(),
+        step_finished=loop,
+        model_description=md,
+    )
     if result["fallen"].any():
         raise BenchError("the fmpy peer's robot fell: its loop is not the rig's closed loop")
     (t0, w0), (t1, w1) = loop.first, loop.last
@@ -181,8 +198,9 @@ def rig_run(scenario: Scenario, must_stay_up: bool = True) -> dict[str, Any]:
         result = run_scenario(scenario, out=Path(d) / "run")
         wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
     if not result.completed:
-        raise BenchError(f"{scenario.name} ({scenario.rig.mode}) ended {result.summary['status']}: "
-                         f"{result.summary.get('error')}")  # fmt: skip
+        raise BenchError(
+            f"{scenario.name} ({scenario.rig.mode}) ended {result.summary['status']}: {result.summary.get('error')}"
+        )
     if must_stay_up and result.summary["metrics"]["fell"]:
         raise BenchError(f"{scenario.name} ({scenario.rig.mode}): the robot fell")
     return {**result.summary, "call_wall_s": wall, "call_cpu_s": cpu}
@@ -200,9 +218,13 @@ def bus_floor(scenario: Scenario, per_id: dict[str, dict[str, Any]]) -> tuple[fl
             m = db.message_by_id(int(key, 16))
             schedule["Controller" not in m.senders].append((round(entry["period"] / dt), m.frame_id, m.length))
     config = scenario.bus.model_copy(update={"interface": "virtual", "channel": f"wiprig-bench-floor-{os.getpid()}"})
-    with tempfile.TemporaryDirectory(prefix="wiprig-bench-") as d, Plant(instance_name="floor") as plant, \
-            open_bus(config, simulated_time=True) as rig_bus, open_bus(config, simulated_time=True) as node_bus, \
-            can.Logger(str(Path(d) / "bus.blf")) as log:  # fmt: skip
+    with (
+        tempfile.TemporaryDirectory(prefix="wiprig-bench-") as d,
+        Plant(instance_name="floor") as plant,
+        open_bus(config, simulated_time=True) as rig_bus,
+        open_bus(config, simulated_time=True) as node_bus,
+        can.Logger(str(Path(d) / "bus.blf")) as log,
+    ):
         plant.setup(scenario.plant.model_dump())
         u = [0.0] * len(INPUTS)
         n = round(scenario.rig.duration / dt)
@@ -216,7 +238,7 @@ def bus_floor(scenario: Scenario, per_id: dict[str, dict[str, Any]]) -> tuple[fl
                         msg = Frame.of(t, frame_id, bytes(length))
                         sender.send(msg)
                         log(msg)
-                for _ in iter(lambda: receiver.recv(0.0), None):
+                for _ in iter(lambda: receiver.recv(0.0), None):  # noqa: B023 - called inside the same iteration
                     frames += 1
             plant.set_inputs(u)
             plant.step(dt)
@@ -247,9 +269,17 @@ def scale_child(sim_s: float) -> None:
     is there too: on a busy machine it, not the wall time, shows whether the cost is linear."""
     summary = rig_run(load_scenario("default", [TELEMETRY_OFF, f"rig.duration={sim_s}"]))
     peak_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # KiB on Linux
-    print(json.dumps({"sim_s": sim_s, "wall_s": summary["sim_time"] / summary["real_time_factor"],
-                      "call_s": summary["call_wall_s"], "call_cpu_s": summary["call_cpu_s"],
-                      "peak_rss_mb": peak_kb / 1024}))  # fmt: skip
+    print(
+        json.dumps(
+            {
+                "sim_s": sim_s,
+                "wall_s": summary["sim_time"] / summary["real_time_factor"],
+                "call_s": summary["call_wall_s"],
+                "call_cpu_s": summary["call_cpu_s"],
+                "peak_rss_mb": peak_kb / 1024,
+            }
+        )
+    )
 
 
 def _scale_run(sim_s: float) -> dict[str, float]:
@@ -262,8 +292,16 @@ def _scale_run(sim_s: float) -> dict[str, float]:
 
 def bus_load(rate: int, sim_s: float) -> float:
     """Worst 100 ms bus load [%] with control, IMU and encoder feedback all at `rate` Hz."""
-    s = load_scenario("default", [TELEMETRY_OFF, f"controller.rate_hz={float(rate)}", f"imu.rate_hz={float(rate)}",
-                                  f"drives.feedback.encoder={1.0 / rate}", f"rig.duration={sim_s}"])  # fmt: skip
+    s = load_scenario(
+        "default",
+        [
+            TELEMETRY_OFF,
+            f"controller.rate_hz={float(rate)}",
+            f"imu.rate_hz={float(rate)}",
+            f"drives.feedback.encoder={1.0 / rate}",
+            f"rig.duration={sim_s}",
+        ],
+    )
     return 100.0 * rig_run(s)["metrics"]["bus"]["load_worst"]
 
 
@@ -358,8 +396,18 @@ def run_bench(plan: Plan, log: Callable[[str], None] = lambda m: None) -> dict[s
     notes.append("bus_load: lockstep frames follow simulated time, so each rate is run once")
 
     med = {k: statistics.median(v) for k, v in runs.items()}
-    for key in ("bare_steps_per_s", "peer_rtf", "rig_rtf", "rig_call_wall_s", "rig_call_cpu_s", "rig_vs_peer",
-                "bus_floor_rtf", "bus_floor_vs_peer", "bus_floor_frames", "rig_frames"):
+    for key in (
+        "bare_steps_per_s",
+        "peer_rtf",
+        "rig_rtf",
+        "rig_call_wall_s",
+        "rig_call_cpu_s",
+        "rig_vs_peer",
+        "bus_floor_rtf",
+        "bus_floor_vs_peer",
+        "bus_floor_frames",
+        "rig_frames",
+    ):
         out[key] = med[key]
     out["rig_telemetry_rtf"] = med.get("rig_telemetry_rtf")
     out["telemetry_ratio"] = med.get("telemetry_ratio")
@@ -389,20 +437,52 @@ def targets(r: dict[str, Any]) -> list[dict[str, Any]]:
     mem = scale[-1]["peak_rss_mb"] / scale[0]["peak_rss_mb"]
     tel = r["telemetry_ratio"]
     return [
-        {"name": "C/B rig vs fmpy peer", "value": r["rig_vs_peer"], "target": ">= 1.0", "pass": r["rig_vs_peer"] >= 1.0},
-        {"name": "C0/B floor: plant + frames alone", "value": r["bus_floor_vs_peer"], "target": ">= 1.0",
-         "pass": r["bus_floor_vs_peer"] >= 1.0},
+        {
+            "name": "C/B rig vs fmpy peer",
+            "value": r["rig_vs_peer"],
+            "target": ">= 1.0",
+            "pass": r["rig_vs_peer"] >= 1.0,
+        },
+        {
+            "name": "C0/B floor: plant + frames alone",
+            "value": r["bus_floor_vs_peer"],
+            "target": ">= 1.0",
+            "pass": r["bus_floor_vs_peer"] >= 1.0,
+        },
         {"name": "C rig real-time factor", "value": r["rig_rtf"], "target": ">= 20", "pass": r["rig_rtf"] >= 20.0},
-        {"name": "D/C telemetry on vs off", "value": tel, "target": ">= 0.95", "pass": None if tel is None else tel >= 0.95},
+        {
+            "name": "D/C telemetry on vs off",
+            "value": tel,
+            "target": ">= 0.95",
+            "pass": None if tel is None else tel >= 0.95,
+        },
         {"name": "E lateness p99 [us]", "value": rt["p99_us"], "target": "< 200", "pass": rt["p99_us"] < 200.0},
-        {"name": "E overruns, worst run", "value": rt["overruns_worst"], "target": "== 0", "pass": rt["overruns_worst"] == 0},
-        {"name": "E0 floor: empty loop p99 [us]", "value": floor["p99_us"], "target": "< 200", "pass": floor["p99_us"] < 200.0},
-        {"name": "E0 floor: overruns, worst run", "value": floor["overruns_worst"], "target": "== 0",
-         "pass": floor["overruns_worst"] == 0},
+        {
+            "name": "E overruns, worst run",
+            "value": rt["overruns_worst"],
+            "target": "== 0",
+            "pass": rt["overruns_worst"] == 0,
+        },
+        {
+            "name": "E0 floor: empty loop p99 [us]",
+            "value": floor["p99_us"],
+            "target": "< 200",
+            "pass": floor["p99_us"] < 200.0,
+        },
+        {
+            "name": "E0 floor: overruns, worst run",
+            "value": floor["overruns_worst"],
+            "target": "== 0",
+            "pass": floor["overruns_worst"] == 0,
+        },
         {"name": "F peak RSS largest/smallest", "value": mem, "target": "<= 1.10", "pass": mem <= 1.10},
-        {"name": "F wall per sim s max/min", "value": max(per_s) / min(per_s), "target": "<= 1.10",
-         "pass": max(per_s) / min(per_s) <= 1.10},
-    ]  # fmt: skip
+        {
+            "name": "F wall per sim s max/min",
+            "value": max(per_s) / min(per_s),
+            "target": "<= 1.10",
+            "pass": max(per_s) / min(per_s) <= 1.10,
+        },
+    ]
 
 
 # -- output -------------------------------------------------------------------------------------
@@ -419,32 +499,39 @@ def table(r: dict[str, Any]) -> str:
         rng = f"{fmt.format(s['min'])} .. {fmt.format(s['max'])}"
         return f"  {label:<34} {fmt.format(s['median']):>14}   [{rng}] n={s['runs']}"
 
-    lines = [f"machine: {r['machine']}", f"plan: {r['plan']}", "",
-             f"  {'figure':<34} {'median':>14}   [min .. max] runs",
-             row("A bare plant [doStep/s]", "bare_steps_per_s", "{:,.0f}"),
-             row("B fmpy peer [x real time]", "peer_rtf", "{:.2f}"),
-             row("C rig [x real time]", "rig_rtf", "{:.2f}"),
-             row("C rig, whole call [s]", "rig_call_wall_s", "{:.2f}"),
-             row("C rig, whole call CPU [s]", "rig_call_cpu_s", "{:.2f}"),
-             row("C/B", "rig_vs_peer", "{:.3f}"),
-             row("C0 floor [x real time]", "bus_floor_rtf", "{:.2f}"),
-             row("C0/B", "bus_floor_vs_peer", "{:.3f}"),
-             row("D rig + telemetry [x real time]", "rig_telemetry_rtf", "{:.2f}"),
-             row("D/C", "telemetry_ratio", "{:.3f}"),
-             row("D samples published", "telemetry_samples", "{:.0f}"),
-             row("E lateness p50 [us]", "realtime.p50_us"),
-             row("E lateness p99 [us]", "realtime.p99_us"),
-             row("E lateness max [us]", "realtime.max_us"),
-             row("E overruns", "realtime.overruns", "{:.0f}"),
-             row("E steps", "realtime.steps", "{:.0f}"),
-             row("E0 empty loop lateness p99 [us]", "realtime_floor.p99_us"),
-             row("E0 empty loop lateness max [us]", "realtime_floor.max_us"),
-             row("E0 empty loop overruns", "realtime_floor.overruns", "{:.0f}"),
-             "", "  F scale (fresh process per run):"]  # fmt: skip
+    lines = [
+        f"machine: {r['machine']}",
+        f"plan: {r['plan']}",
+        "",
+        f"  {'figure':<34} {'median':>14}   [min .. max] runs",
+        row("A bare plant [doStep/s]", "bare_steps_per_s", "{:,.0f}"),
+        row("B fmpy peer [x real time]", "peer_rtf", "{:.2f}"),
+        row("C rig [x real time]", "rig_rtf", "{:.2f}"),
+        row("C rig, whole call [s]", "rig_call_wall_s", "{:.2f}"),
+        row("C rig, whole call CPU [s]", "rig_call_cpu_s", "{:.2f}"),
+        row("C/B", "rig_vs_peer", "{:.3f}"),
+        row("C0 floor [x real time]", "bus_floor_rtf", "{:.2f}"),
+        row("C0/B", "bus_floor_vs_peer", "{:.3f}"),
+        row("D rig + telemetry [x real time]", "rig_telemetry_rtf", "{:.2f}"),
+        row("D/C", "telemetry_ratio", "{:.3f}"),
+        row("D samples published", "telemetry_samples", "{:.0f}"),
+        row("E lateness p50 [us]", "realtime.p50_us"),
+        row("E lateness p99 [us]", "realtime.p99_us"),
+        row("E lateness max [us]", "realtime.max_us"),
+        row("E overruns", "realtime.overruns", "{:.0f}"),
+        row("E steps", "realtime.steps", "{:.0f}"),
+        row("E0 empty loop lateness p99 [us]", "realtime_floor.p99_us"),
+        row("E0 empty loop lateness max [us]", "realtime_floor.max_us"),
+        row("E0 empty loop overruns", "realtime_floor.overruns", "{:.0f}"),
+        "",
+        "  F scale (fresh process per run):",
+    ]
     for e in r["scale"]:
-        lines.append(f"    {e['sim_s']:>7g} s simulated: loop {e['wall_s']:8.2f} s ({1000 * e['wall_per_sim_s']:.1f} ms "
-                     f"per sim s), whole call {e['call_s']:8.2f} s ({e['call_cpu_s']:.2f} s CPU), "
-                     f"peak RSS {e['peak_rss_mb']:.1f} MB")  # fmt: skip
+        lines.append(
+            f"    {e['sim_s']:>7g} s simulated: loop {e['wall_s']:8.2f} s ({1000 * e['wall_per_sim_s']:.1f} ms "
+            f"per sim s), whole call {e['call_s']:8.2f} s ({e['call_cpu_s']:.2f} s CPU), "
+            f"peak RSS {e['peak_rss_mb']:.1f} MB"
+        )
     lines.append("  bus load worst: " + ", ".join(f"{k} Hz {v:.1f} %" for k, v in r["bus_load"].items()))
     lines += ["", "  targets:"]
     for t in r["targets"]:

@@ -12,16 +12,24 @@ balanced it, and its row says "never armed", not "stayed up".
 A scenario's `[controller] params` belong to the scenario's own controller; another
 law runs with TUNINGS (its rig tuning, where its defaults cannot run at 200 Hz) and
 the scenario's `model` (what the controller believes of the plant), if any.
+
+The runs are a fixed list of `Job`s handed to a `RunMap`: `in_order` runs them in this process
+one after the other (the default: a handful of runs do not pay for a cluster's start); the
+campaign engine's `rig.campaign.engine.runner` runs the same jobs on Dask (`--workers`,
+`--scheduler`), through the code that runs a campaign's cases. This module cannot import that
+one (tools sit below campaigns), so the command line hands it in. Each job runs on its own
+virtual bus channel (`on_own_bus`), so that jobs sharing a worker process never share a bus.
 """
 
 from __future__ import annotations
 
+import hashlib
 import math
 import traceback
-from collections.abc import Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol, TypeVar
 
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -38,7 +46,19 @@ TILT_BAND = 0.02  # rad: the tilt settling time is when |alpha| enters this band
 # Law parameters for a law run on a scenario written for another: Li & Zhang's published gains
 # diverge at 200 Hz (controllers/li_zhang.py, "Sampling"), so it runs its AT_200HZ retune.
 TUNINGS: dict[str, dict[str, Any]] = {"li-zhang": {"Kp": [200.0, 30.0], "Lambda1": [5.0, 1.0], "boundary_layer": 0.2}}
-PLANT_COLUMNS = ("time", "alpha", "theta", "v", "phi_L", "phi_R", "tau_L", "tau_R", "friction_use", "slipping", "fallen")
+PLANT_COLUMNS = (
+    "time",
+    "alpha",
+    "theta",
+    "v",
+    "phi_L",
+    "phi_R",
+    "tau_L",
+    "tau_R",
+    "friction_use",
+    "slipping",
+    "fallen",
+)
 
 
 @dataclass
@@ -119,7 +139,9 @@ def score_record(folder: Path) -> dict[str, float | None]:
     }
 
 
-def with_controller(scenario: Scenario, name: str, duration: float | None = None, faults: Sequence[Any] = ()) -> Scenario:
+def with_controller(
+    scenario: Scenario, name: str, duration: float | None = None, faults: Sequence[Any] = ()
+) -> Scenario:
     """`scenario` run by `name`: its own params if it is the scenario's controller, else TUNINGS
     plus the scenario's model; telemetry off (a comparison publishes nothing); `faults` (rig.faults
     entries) added to the scenario's own."""
@@ -133,8 +155,14 @@ def with_controller(scenario: Scenario, name: str, duration: float | None = None
     return Scenario.model_validate(doc)
 
 
-def run_and_score(base: Scenario, name: str, folder: Path, duration: float | None = None, faults: Sequence[Any] = (),
-                  report: bool = True) -> Score:  # fmt: skip
+def run_and_score(
+    base: Scenario,
+    name: str,
+    folder: Path,
+    duration: float | None = None,
+    faults: Sequence[Any] = (),
+    report: bool = True,
+) -> Score:
     """One rig run of `base` by controller `name` (with `faults`), recorded in `folder` and scored.
     A run that falls, fails or cannot even start is a Score, not an exception: comparing
     controllers is mostly about the ones that fail."""
@@ -156,23 +184,90 @@ def run_and_score(base: Scenario, name: str, folder: Path, duration: float | Non
     return score
 
 
+def on_own_bus(scenario: Scenario, tag: str) -> Scenario:
+    """`scenario` on the virtual bus channel `<tag>-bus`, which no other run shares (a name
+    ending in digits would not do: python-can's BLF writer reads them as a channel number)."""
+    doc = scenario.model_dump()
+    doc["bus"]["channel"] = f"{tag}-bus"
+    return Scenario.model_validate(doc)
+
+
+@dataclass(frozen=True)
+class Job:
+    """One run of a tool: `scenario` by `controller` (with `faults`), recorded in `folder`."""
+
+    scenario: Scenario
+    controller: str
+    folder: Path
+    duration: float | None = None
+    faults: tuple[Any, ...] = ()
+    report: bool = True
+
+
+def run_job(job: Job) -> Score:
+    """A job's run and score (the task a RunMap runs), on a bus channel of its folder's own."""
+    tag = "run-" + hashlib.sha256(str(job.folder).encode()).hexdigest()[:16]
+    return run_and_score(
+        on_own_bus(job.scenario, tag), job.controller, job.folder, job.duration, job.faults, job.report
+    )
+
+
+def job_failed(job: Job, why: str) -> Score:
+    """The row of a job whose task never returned (its worker died): an error, as any failed run."""
+    return Score(job.scenario.name, job.controller, "error", job.folder, error=why)
+
+
+Item = TypeVar("Item")
+Result = TypeVar("Result")
+
+
+class RunMap(Protocol):
+    """How a list of runs is carried out: `task(item)` for every item, each yielded with its result
+    as it finishes (in any order); an item whose task raised or never returned gets `failed(item,
+    why)`. `in_order` here; `rig.campaign.engine.runner` on Dask."""
+
+    def __call__(
+        self, task: Callable[[Item], Result], items: Sequence[Item], failed: Callable[[Item, str], Result]
+    ) -> Iterator[tuple[Item, Result]]: ...
+
+
+def in_order(
+    task: Callable[[Item], Result], items: Sequence[Item], failed: Callable[[Item, str], Result]
+) -> Iterator[tuple[Item, Result]]:
+    """The RunMap of this process: each task in turn."""
+    for item in items:
+        try:
+            result = task(item)
+        except Exception as e:  # noqa: BLE001 - as on a cluster: a task that raised is its item's failed result
+            result = failed(item, f"{type(e).__name__}: {e}")
+        yield item, result
+
+
+def run_jobs(jobs: Sequence[Job], run_map: RunMap, progress: Callable[[Score], str] | None = None) -> list[Score]:
+    """Every job's score, in the jobs' order whatever order they finish in; `progress(score)`,
+    when given, is printed as each finishes."""
+    scores: dict[Path, Score] = {}
+    for job, score in run_map(run_job, jobs, job_failed):
+        if progress is not None:
+            print(progress(score), flush=True)
+        scores[job.folder] = score
+    return [scores[job.folder] for job in jobs]
+
+
 def compare(
     scenarios: Sequence[str] = SCENARIOS,
     controllers: Sequence[str] = tuple(LAWS),
     out: Path = Path("compare"),
     duration: float | None = None,
     progress: bool = False,
+    run_map: RunMap = in_order,
 ) -> list[Score]:
-    """Run every controller on every scenario; write out/compare.md, out/compare.png, out/runs/."""
-    out = Path(out)
-    scores = []
-    for scenario_name in scenarios:
-        base = load_scenario(scenario_name)
-        for name in controllers:
-            score = run_and_score(base, name, out / "runs" / f"{base.name}--{name}", duration)
-            if progress:
-                print(f"{score.scenario} / {score.controller}: {outcome(score)}", flush=True)
-            scores.append(score)
+    """Run every controller on every scenario (through `run_map`); write out/compare.md,
+    out/compare.png, out/runs/."""
+    out = Path(out).resolve()  # a worker elsewhere writes where this process means
+    bases = [load_scenario(name) for name in scenarios]
+    jobs = [Job(base, name, out / "runs" / f"{base.name}--{name}", duration) for base in bases for name in controllers]
+    scores = run_jobs(jobs, run_map, (lambda s: f"{s.scenario} / {s.controller}: {outcome(s)}") if progress else None)
     out.mkdir(parents=True, exist_ok=True)
     (out / "compare.md").write_text(markdown_table(scores))
     plot_scores(scores, out / "compare.png")
@@ -219,7 +314,16 @@ def markdown_table(scores: Sequence[Score]) -> str:
     return "\n".join(lines) + "\n"
 
 
-PLOTTED = ("tilt_max", "tilt_settling", "heading_rms", "position_rms", "effort", "torque_peak", "friction_peak", "velocity_rms")
+PLOTTED = (
+    "tilt_max",
+    "tilt_settling",
+    "heading_rms",
+    "position_rms",
+    "effort",
+    "torque_peak",
+    "friction_peak",
+    "velocity_rms",
+)
 NEGLIGIBLE = 1e-12  # a figure at or under this (SI units) is a zero with round-off: below any figure's resolution
 _MARK = 0.03  # height of a panel's marks (0, n/a, x), in axes coordinates: on its bottom edge
 LOG_FOOT = 4.0  # a log panel's axis starts this factor under its smallest bar
@@ -242,12 +346,14 @@ def draw_scores(scores: Sequence[Score]) -> Figure:
     by_pair = {(s.scenario, s.controller): s for s in scores}
     fig = Figure(figsize=(12, 2.6 * math.ceil(len(PLOTTED) / 2)), layout="constrained")
     FigureCanvasAgg(fig)
-    fig.suptitle("controllers compared on the rig (log scale; on a panel's bottom edge, 0: zero, "
-                 "n/a: not measured, x: fell, failed or never settled)")  # fmt: skip
+    fig.suptitle(
+        "controllers compared on the rig (log scale; on a panel's bottom edge, 0: zero, "
+        "n/a: not measured, x: fell, failed or never settled)"
+    )
     axes = fig.subplots(math.ceil(len(PLOTTED) / 2), 2).ravel()
     width = 0.8 / max(len(controllers), 1)
     headers = {key: h for key, h, _ in FIGURES}
-    for ax, key in zip(axes, PLOTTED):
+    for ax, key in zip(axes, PLOTTED, strict=False):  # the grid's last row may have one more
         ax.set_label(key)
         edge = ax.get_xaxis_transform()  # x in data, y in axes coordinates: the bottom edge is y = 0
         for j, name in enumerate(controllers):
@@ -259,8 +365,17 @@ def draw_scores(scores: Sequence[Score]) -> Figure:
                 if s is None or s.fell or s.status != "completed" or (value is not None and math.isinf(value)):
                     ax.plot([x], [_MARK], "x", color=f"C{j}", markersize=8, markeredgewidth=2, transform=edge)
                 elif value is None or value <= NEGLIGIBLE:
-                    ax.text(x, _MARK, "n/a" if value is None else "0", color=f"C{j}", transform=edge,
-                            ha="center", va="center", fontsize=8, fontweight="bold")  # fmt: skip
+                    ax.text(
+                        x,
+                        _MARK,
+                        "n/a" if value is None else "0",
+                        color=f"C{j}",
+                        transform=edge,
+                        ha="center",
+                        va="center",
+                        fontsize=8,
+                        fontweight="bold",
+                    )
                 else:
                     bars.append((x, value))
             ax.bar([x for x, _ in bars], [v for _, v in bars], width, label=name, color=f"C{j}")

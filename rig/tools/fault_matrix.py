@@ -1,11 +1,13 @@
 """`wiprig fault-matrix`: every controller against every fault of a fault set, one Markdown table.
 
-Each controller first runs the scenario without a fault (its baseline), then once per fault,
+Each controller runs the scenario without a fault (its baseline) and once per fault,
 in lockstep with the scenario's seeds: a faulted run is the baseline exactly up to the fault's
 start, so every difference in its figures is the fault's doing. The runs and their scores are
-`wiprig compare`'s (rig/compare.py): recorded under DIR/runs/<fault>--<controller>/ and scored
-from plant.csv. A cell says whether the robot survived or fell, and which figure grew most over
-that controller's baseline, with its value and the ratio.
+`wiprig compare`'s (rig/tools/compare.py): recorded under DIR/runs/<fault>--<controller>/ and
+scored from plant.csv, as one list of jobs through a `RunMap` (in this process by default, or on
+Dask through the campaign engine: `--workers`, `--scheduler`). A cell says whether the robot
+survived or fell, and which figure grew most over that controller's baseline, with its value and
+the ratio.
 
 The standard set (rig/faults/sets/standard.toml) holds one representative instance of each fault
 kind; `fault_set` reads any file of scenario-style `[[fault]]` tables.
@@ -24,7 +26,7 @@ from typing import Any
 from controllers.laws import LAWS, ControllerError, law_names
 from rig.faults import FaultError, format_fault, parse_fault, validate_fault
 from rig.scenario import Scenario, load_scenario
-from rig.tools.compare import FIGURES, Score, outcome, run_and_score
+from rig.tools.compare import FIGURES, Job, RunMap, Score, in_order, outcome, run_jobs
 
 STANDARD_FAULTS = Path(__file__).resolve().parents[1] / "faults" / "sets" / "standard.toml"
 DURATION = 8.0  # [s] of every run: the standard faults start at 3 s
@@ -107,7 +109,8 @@ class Matrix:
             f"fault_seed {s.fault_seed}. Each cell: survived or fell, then the figure that grew most over the "
             "controller's fault-free run (first row): its value and the ratio to the fault-free value "
             "(`+n %` under x1.1, `a -> b` from 0 or to never). Figures as in `wiprig compare` (rig/compare.py): "
-            + ", ".join(f"{key} = {h}" for key, h, _ in FIGURES) + ".",
+            + ", ".join(f"{key} = {h}" for key, h, _ in FIGURES)
+            + ".",
             "",
             "| " + " | ".join(header) + " |",
             "|" + "|".join("---" for _ in header) + "|",
@@ -126,11 +129,13 @@ def fault_matrix(
     out: Path = Path("fault-matrix"),
     duration: float = DURATION,
     progress: bool = False,
+    run_map: RunMap = in_order,
 ) -> Matrix:
     """Run every controller without a fault and with each fault (`faults`: rig.faults entries or
-    their command-line strings; default the standard set); write out/fault-matrix.md and the
-    records under out/runs/ (without report.png: a matrix is a few hundred runs)."""
-    out = Path(out)
+    their command-line strings; default the standard set), through `run_map`; write
+    out/fault-matrix.md and the records under out/runs/ (without report.png: a matrix is a few
+    hundred runs)."""
+    out = Path(out).resolve()  # a worker elsewhere writes where this process means
     entries = [parse_fault(f) if isinstance(f, str) else f for f in (fault_set() if faults is None else faults)]
     unknown = [c for c in controllers if c not in law_names() and ":" not in c]
     if unknown or not controllers:
@@ -139,22 +144,24 @@ def fault_matrix(
         raise FaultError("fault matrix: no faults to run")
     base = load_scenario(scenario, ["rig.mode='lockstep'", f"rig.duration={duration!r}"])
     labels = [format_fault(f) for f in entries]
-    for label, f in zip(labels, entries):
+    for label, f in zip(labels, entries, strict=True):
         if f.t_start >= duration:
             raise FaultError(f"fault {label!r} starts at {f.t_start:g} s, not within the {duration:g} s runs")
     if len(set(labels)) != len(labels):
         raise FaultError(f"fault matrix: a fault is given twice: {sorted(x for x in labels if labels.count(x) > 1)}")
-    matrix = Matrix(base, duration, labels, list(controllers), {}, {})
-    for name in controllers:
-        matrix.baselines[name] = score = run_and_score(base, name, out / "runs" / f"no-fault--{name}", report=False)
-        if progress:
-            print(f"{BASELINE} / {name}: {cell(score, None)}", flush=True)
-    for label, f in zip(labels, entries):
+    jobs, row_of = [], {}
+    for label, f in [(BASELINE, None), *zip(labels, entries, strict=True)]:  # the baselines first
         for name in controllers:
-            folder = out / "runs" / f"{_slug(label)}--{name}"
-            matrix.cells[label, name] = score = run_and_score(base, name, folder, faults=[f], report=False)
-            if progress:
-                print(f"{label} / {name}: {cell(score, matrix.baselines[name])}", flush=True)
+            folder = out / "runs" / f"{'no-fault' if f is None else _slug(label)}--{name}"
+            jobs.append(Job(base, name, folder, faults=() if f is None else (f,), report=False))
+            row_of[folder] = label
+    shown = (lambda s: f"{row_of[s.folder]} / {s.controller}: {cell(s, None)}") if progress else None
+    matrix = Matrix(base, duration, labels, list(controllers), {}, {})
+    for job, score in zip(jobs, run_jobs(jobs, run_map, shown), strict=True):
+        if row_of[job.folder] == BASELINE:
+            matrix.baselines[job.controller] = score
+        else:
+            matrix.cells[row_of[job.folder], job.controller] = score
     out.mkdir(parents=True, exist_ok=True)
     (out / "fault-matrix.md").write_text(matrix.markdown())
     return matrix
