@@ -91,7 +91,7 @@ def test_telemetry_block_runs_beside_a_rig(block: Block, tmp_path: Path) -> None
             "--mode",
             "realtime",
             "--duration",
-            "40",
+            "45",
             "--quiet",
             "--out",
             str(folder / "rig"),
@@ -113,12 +113,13 @@ def test_telemetry_block_runs_beside_a_rig(block: Block, tmp_path: Path) -> None
                 text=True,
             )
             try:
-                out, err = proc.communicate(timeout=60)
+                out, err = proc.communicate(timeout=10)  # the live view runs until Ctrl-C
             except subprocess.TimeoutExpired:
                 proc.send_signal(signal.SIGINT)
                 out, err = proc.communicate(timeout=30)
             assert proc.returncode in (0, 130), f"{block.id}: `{command}` exited {proc.returncode}\n{err[-2000:]}"
-            assert "Traceback" not in err and out.strip(), f"{block.id}: `{command}` printed nothing\n{err[-2000:]}"
+            # the live view draws on stderr when there is no terminal; the other lines print on stdout
+            assert "Traceback" not in err and (out + err).strip(), f"{block.id}: `{command}` printed nothing"
     finally:
         rig.send_signal(signal.SIGINT)
         rig.wait(timeout=60)

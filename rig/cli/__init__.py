@@ -20,7 +20,6 @@ COMMANDS = (
     "run",
     "scenario",
     "telemetry",
-    "dashboard",
     "bench",
     "compare",
     "fault_matrix",
