@@ -29,16 +29,22 @@ COMMANDS = (
 """The subcommand modules of this package (`rig.cli.<name>`), in `--help` order."""
 
 
-def parser() -> argparse.ArgumentParser:
+def parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
+    """The whole command line; given `argv` naming a subcommand, only that subcommand's module
+    is imported (`wiprig telemetry` need not import the loop, the FMU and python-can's loggers:
+    seconds of start-up on a slow machine, and a recorder that starts late misses the run)."""
     p = argparse.ArgumentParser(prog="wiprig", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True)
-    for name in COMMANDS:
+    words = [w.replace("-", "_") for w in (argv or []) if not w.startswith("-")]
+    chosen = [n for n in COMMANDS if words and words[0] == n]
+    for name in chosen or COMMANDS:
         importlib.import_module(f"rig.cli.{name}").register(sub)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = parser()
+    argv = sys.argv[1:] if argv is None else argv
+    p = parser(argv)
     p.add_argument("--debug", action="store_true", help="show the traceback of an error, not just its message")
     args = p.parse_args(argv)
     try:
