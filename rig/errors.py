@@ -18,6 +18,7 @@ __all__ = [
     "FaultError",
     "PlantError",
     "RecordError",
+    "RecordFolderInUse",
     "ScenarioError",
     "TelemetryError",
     "WiprigError",
@@ -42,6 +43,10 @@ class TelemetryError(WiprigError, RuntimeError):
 
 class RecordError(WiprigError, OSError):
     """The run record's folder cannot be made or written."""
+
+
+class RecordFolderInUse(RecordError, FileExistsError):
+    """The record folder holds files already: a run record needs a folder of its own."""
 
 
 class BenchError(WiprigError, RuntimeError):

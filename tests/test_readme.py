@@ -91,7 +91,7 @@ def test_telemetry_block_runs_beside_a_rig(block: Block, tmp_path: Path) -> None
             "--mode",
             "realtime",
             "--duration",
-            "45",
+            "60",
             "--quiet",
             "--out",
             str(folder / "rig"),
@@ -113,7 +113,7 @@ def test_telemetry_block_runs_beside_a_rig(block: Block, tmp_path: Path) -> None
                 text=True,
             )
             try:
-                out, err = proc.communicate(timeout=10)  # the live view runs until Ctrl-C
+                out, err = proc.communicate(timeout=20)  # the live view runs until Ctrl-C
             except subprocess.TimeoutExpired:
                 proc.send_signal(signal.SIGINT)
                 out, err = proc.communicate(timeout=30)

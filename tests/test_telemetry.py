@@ -776,3 +776,31 @@ def test_register_adds_the_subcommand() -> None:
     args = p.parse_args(["telemetry", "--once", "--timeout", "3", "--rig", "bench"])
     assert args.func is run and args.once and args.timeout == 3.0 and args.rig == "bench"
     assert args.connect is None and args.record is None
+
+
+def test_a_node_in_its_own_process_publishes_its_internals_to_the_rig(schemas: dict[str, Any]) -> None:
+    """controllers.telemetry.NodeTelemetry (what `python -m controllers --rig-id` publishes with):
+    it listens nowhere, joins the rig's session, and its samples follow the controller schema."""
+    from controllers.telemetry import NodeTelemetry, NodeTelemetryError
+
+    with _Rig(17530, "rig-node") as rig:
+        got: list[dict[str, Any]] = []
+        sub = rig.tel.session.declare_subscriber(
+            "wiprig/rig-node/controller/**", lambda s: got.append(json.loads(s.payload.to_bytes()))
+        )
+        with NodeTelemetry("rig-node", rig.tel.endpoints) as node:
+            deadline = time.monotonic() + 30
+            i = 0
+            while len(got) < 20 and time.monotonic() < deadline:
+                node.controller(i * 0.005, "lqr", {"u_L": 0.01 * i, "k": float("nan")})
+                i += 1
+                time.sleep(0.005)
+            assert node.errors == 0
+        sub.undeclare()
+    assert len(got) >= 20, got
+    for sample in got:
+        schemas["controller"].validate(sample)
+    seqs = [s["seq"] for s in got]
+    assert seqs == sorted(seqs) and got[0]["values"]["k"] is None, "NaN is sent as null"
+    with pytest.raises(NodeTelemetryError, match="cannot be a key chunk"):
+        NodeTelemetry("a b", ["tcp/127.0.0.1:1"])

@@ -20,6 +20,7 @@ fault matrix, `python -m controllers`) goes through `law_names` and `law_class`.
 from __future__ import annotations
 
 import argparse
+import functools
 import importlib
 import importlib.metadata
 import importlib.util
@@ -57,8 +58,10 @@ class ControllerError(WiprigError, ValueError):
     """A controller that cannot be built: an unknown name, or parameters its law does not take."""
 
 
+@functools.cache
 def law_names() -> dict[str, str]:
-    """Every law known by name: the shipped ones, then the installed packages' entry points."""
+    """Every law known by name: the shipped ones, then the installed packages' entry points
+    (scanned once a process: every scenario's validation asks)."""
     names = dict(LAWS)
     for ep in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP):
         names.setdefault(ep.name, ep.value)

@@ -13,9 +13,10 @@ Both clusters are started once, before the first repeat, and warmed by one untim
 (a fresh worker imports the rig on its first case), as this process is by one untimed case; the
 clusters' start-up is reported apart, as it is paid once per campaign. Every figure is a ratio
 of times measured in the same repeat (the median of the repeats): the engine's overhead per case
-over a bare run (G1/G0 - 1, G2/G0 - 1) and the speed-up of two workers over one (G2/G3). It
-lives here, not in rig.tools.bench, as it measures this package (tools sit below it);
-`rig.cli.bench` runs it for `--campaign`.
+over a bare run (G1/G0 - 1: scoring the record and making the row; G2/G0 - 1: that and Dask's
+submit, transfer and collect, which G2/G1 - 1 isolates) and the speed-up of two workers over one
+(G2/G3). It lives here, not in rig.tools.bench, as it measures this package (tools sit below
+it); `rig.cli.bench` runs it for `--campaign`.
 """
 
 from __future__ import annotations
@@ -118,6 +119,7 @@ def run_campaign_bench(plan: CampaignPlan, log: Callable[[str], None] = lambda m
                 g3 = timed("two_workers_s", lambda: list(maps[2](task, todo, failed)))
                 runs.setdefault("overhead_in_process", []).append(g1 / g0 - 1)
                 runs.setdefault("overhead_one_worker", []).append(g2 / g0 - 1)
+                runs.setdefault("overhead_of_dask", []).append(g2 / g1 - 1)
                 runs.setdefault("two_vs_one", []).append(g2 / g3)
     med = {key: statistics.median(values) for key, values in runs.items()}
     out |= {
@@ -129,6 +131,7 @@ def run_campaign_bench(plan: CampaignPlan, log: Callable[[str], None] = lambda m
         "two_vs_one": med["two_vs_one"],
         "overhead_in_process": med["overhead_in_process"],
         "overhead_one_worker": med["overhead_one_worker"],
+        "overhead_of_dask": med["overhead_of_dask"],
         "cluster_start_s": {str(n): med[f"cluster_start_{n}_s"] for n in WORKERS},
         "spread": {key: spread(values) for key, values in runs.items()},
     }
@@ -139,6 +142,12 @@ def run_campaign_bench(plan: CampaignPlan, log: Callable[[str], None] = lambda m
             "value": out["two_vs_one"],
             "target": ">= 1.7",
             "pass": out["two_vs_one"] >= 1.7,
+        },
+        {
+            "name": "G2/G1 - 1 Dask's part of it",
+            "value": out["overhead_of_dask"],
+            "target": "< 0.05",
+            "pass": out["overhead_of_dask"] < 0.05,
         },
         {
             "name": "G2/G0 - 1 engine overhead per case",
@@ -166,6 +175,7 @@ def campaign_table(r: dict[str, Any]) -> str:
             f"  G2 1 worker                 {r['one_worker_cases_per_s']:8.3f} cases/s  overhead "
             f"{100 * r['overhead_one_worker']:+.1f} % [{100 * over['min']:+.1f} .. {100 * over['max']:+.1f}]"
         ),
+        f"  G2/G1 - 1: Dask's part of the overhead            {100 * r['overhead_of_dask']:+.1f} %",
         (
             f"  G3 2 workers                {r['two_workers_cases_per_s']:8.3f} cases/s  x{r['two_vs_one']:.2f} of one "
             f"[{two['min']:.2f} .. {two['max']:.2f}]"

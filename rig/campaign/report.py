@@ -40,19 +40,18 @@ from rig.campaign.spec import CampaignError, CampaignSpec
 from rig.campaign.stats import Bin, Influence, Interval, bins, influence, quantiles, ranked, wilson
 from rig.loop.run import SETTLING_TIME
 from rig.record.files import replace_file
+from rig.tools.compare import FIGURES
 
 CONFIDENCE = 0.95
 BINS = 4
 HEADLINE = "tilt_max_settled"  # the worst figure shown against each key: the largest lean once settled
+_COMPARED = {key: (label, fmt) for key, label, fmt in FIGURES}  # compare's labels, one place for both
 METRICS = (  # (column, what it is, format): the tracking figures of the cases that stayed up
     ("tilt_max_settled", f"max tilt after {SETTLING_TIME:g} s [rad]", ".4f"),
     ("tilt_rms_settled", f"RMS tilt after {SETTLING_TIME:g} s [rad]", ".4f"),
     ("tilt_max", "max tilt, whole run [rad]", ".3f"),
-    ("settling_time", "tilt settling [s]", ".2f"),
-    ("heading_rms", "RMS heading err [rad]", ".4f"),
-    ("velocity_rms", "RMS velocity err [m/s]", ".4f"),
-    ("torque_peak", "peak torque [N m]", ".2f"),
-    ("friction_peak", "peak friction use", ".3f"),
+    ("settling_time", *_COMPARED["tilt_settling"]),
+    *((key, *_COMPARED[key]) for key in ("heading_rms", "velocity_rms", "torque_peak", "friction_peak")),
 )
 FAULTS = "faults"  # the column of the fault drawn, and its name as a key
 NO_FAULT = "no fault"

@@ -20,6 +20,7 @@ COMMANDS = (
     "run",
     "scenario",
     "telemetry",
+    "dashboard",
     "bench",
     "compare",
     "fault_matrix",

@@ -14,27 +14,18 @@ from rig.tools.bench import FULL, QUICK, missed, run_bench, table
 
 
 def _cli(args: argparse.Namespace) -> int:
-    if args.campaign:
-        return _campaign(args)
-    plan = QUICK if args.quick else FULL
+    if args.campaign:  # the campaign engine's section, on its own: it starts two clusters
+        from rig.campaign.bench import CAMPAIGN_FULL, CAMPAIGN_QUICK, campaign_table, run_campaign_bench
+
+        plan, run, tabulate = CAMPAIGN_QUICK if args.quick else CAMPAIGN_FULL, run_campaign_bench, campaign_table
+    else:
+        plan, run, tabulate = QUICK if args.quick else FULL, run_bench, table
+        if args.scale_repeats is not None:
+            plan = replace(plan, scale_repeats=args.scale_repeats)
     if args.repeats is not None:
         plan = replace(plan, repeats=args.repeats)
-    if args.scale_repeats is not None:
-        plan = replace(plan, scale_repeats=args.scale_repeats)
-    result = run_bench(plan, log=lambda m: print(m, file=sys.stderr, flush=True))
-    print(json.dumps(result, indent=2) if args.json else table(result))
-    return 1 if args.check and missed(result) else 0
-
-
-def _campaign(args: argparse.Namespace) -> int:
-    """The campaign engine's section (rig.campaign.bench), on its own: it starts two clusters."""
-    from rig.campaign.bench import CAMPAIGN_FULL, CAMPAIGN_QUICK, campaign_table, run_campaign_bench
-
-    plan = CAMPAIGN_QUICK if args.quick else CAMPAIGN_FULL
-    if args.repeats is not None:
-        plan = replace(plan, repeats=args.repeats)
-    result = run_campaign_bench(plan, log=lambda m: print(m, file=sys.stderr, flush=True))
-    print(json.dumps(result, indent=2) if args.json else campaign_table(result))
+    result = run(plan, log=lambda m: print(m, file=sys.stderr, flush=True))
+    print(json.dumps(result, indent=2) if args.json else tabulate(result))
     return 1 if args.check and missed(result) else 0
 
 

@@ -6,9 +6,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from controllers.laws import LAWS, law_argument
 from rig.cli.campaign import add_cluster_arguments, run_map
-from rig.cli.options import positive_float
+from rig.cli.options import add_controllers_argument, positive_float
 from rig.tools.compare import SCENARIOS, compare
 
 
@@ -31,14 +30,7 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
         metavar="SCENARIO",
         help=f"scenario names or TOML files (default: {' '.join(SCENARIOS)})",
     )
-    c.add_argument(
-        "--controllers",
-        nargs="+",
-        default=list(LAWS),
-        type=law_argument,
-        metavar="CONTROLLER",
-        help=f"controllers (default: {' '.join(LAWS)})",
-    )
+    add_controllers_argument(c)
     c.add_argument("--duration", type=positive_float, help="simulated seconds of every run (default: each scenario's)")
     c.add_argument("--out", type=Path, default=Path("compare"), help="output folder (default: compare/)")
     add_cluster_arguments(c, "in this process: a cluster takes seconds to start, longer than a few runs")

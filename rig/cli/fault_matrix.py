@@ -6,9 +6,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from controllers.laws import LAWS, law_argument
 from rig.cli.campaign import add_cluster_arguments, run_map
-from rig.cli.options import positive_float
+from rig.cli.options import add_controllers_argument, positive_float
 from rig.faults import parse_fault
 from rig.tools.fault_matrix import DURATION, STANDARD_FAULTS, fault_matrix, fault_set
 
@@ -27,14 +26,7 @@ def _run(args: argparse.Namespace) -> int:
 def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     m = subparsers.add_parser("fault-matrix", help="run every controller against every fault; a Markdown table")
     m.add_argument("--scenario", default="default", help="scenario name or TOML file (default: default)")
-    m.add_argument(
-        "--controllers",
-        nargs="+",
-        default=list(LAWS),
-        type=law_argument,
-        metavar="CONTROLLER",
-        help=f"controllers (default: {' '.join(LAWS)})",
-    )
+    add_controllers_argument(m)
     m.add_argument(
         "--fault-set",
         type=Path,

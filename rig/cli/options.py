@@ -50,6 +50,20 @@ def add_scenario_arguments(p: argparse.ArgumentParser) -> None:
     )
 
 
+def add_controllers_argument(p: argparse.ArgumentParser) -> None:
+    """`--controllers`: the laws to run, the shipped ones by default (compare, fault-matrix)."""
+    from controllers.laws import LAWS, law_argument
+
+    p.add_argument(
+        "--controllers",
+        nargs="+",
+        default=list(LAWS),
+        type=law_argument,
+        metavar="CONTROLLER",
+        help=f"controllers (default: {' '.join(LAWS)})",
+    )
+
+
 def add_bus_arguments(p: argparse.ArgumentParser) -> None:
     """The bus, given on the command line over the scenario's `[bus]`."""
     p.add_argument("--interface", help="python-can interface (virtual, socketcan, ...)")

@@ -25,7 +25,7 @@ from controllers.node import ControllerNode
 from rig.errors import PlantError, RecordError
 from rig.loop.master import BusLost, Master
 from rig.record.metrics import Metrics
-from rig.record.writer import RunRecord, run_folder
+from rig.record.writer import RunRecord, claim_folder, run_folder
 from rig.scenario import Scenario, scenario_to_toml
 from rig.telemetry.config import TelemetryConfig
 from rig.telemetry.publisher import NullTelemetry, Telemetry
@@ -89,7 +89,7 @@ def run_scenario(
     `report=False` leaves out report.png (most of a short run's wall time goes into the plot)."""
     name = controller or scenario.controller.name
     folder = Path(out) if out else run_folder(scenario.name)
-    _claim_folder(folder)
+    claim_folder(folder)
     lockstep = scenario.rig.mode == "lockstep"
     with ExitStack() as stack:
         tel: Telemetry | NullTelemetry = NullTelemetry()
@@ -129,19 +129,6 @@ def run_scenario(
             raise
         summary = record.close({**rig.summary(), **outcome, "telemetry": tel.stats()})
     return RunResult(folder, summary, endpoints)
-
-
-def _claim_folder(folder: Path) -> None:
-    """Make the record folder, or say why not, before anything starts (a run that cannot
-    write its record must not run)."""
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise RecordError(f"record folder {folder} cannot be made: {e.strerror or e}") from None
-    if any(folder.iterdir()):
-        raise RecordError(f"record folder {folder} is not empty: a run record needs a folder of its own")
-    if not os.access(folder, os.W_OK | os.X_OK):
-        raise RecordError(f"record folder {folder} is not writable")
 
 
 @contextmanager

@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
 import re
 import sys
 import time
@@ -55,7 +56,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.csv as pacsv
 
-from rig.errors import RecordError
+from rig.errors import RecordError, RecordFolderInUse
 from rig.record.files import LineFile, cut_bus_log, replace_file, write_error
 from rig.record.metrics import Metrics
 from rig.record.report import write_report
@@ -78,6 +79,20 @@ def run_folder(scenario_name: str, root: Path = Path("runs")) -> Path:
     return folder
 
 
+def claim_folder(folder: Path) -> Path:
+    """`folder`, made if need be, once it is known to be empty and writable: a run that cannot write
+    its record must not start (run_scenario asks before it opens anything)."""
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise RecordError(f"record folder {folder} cannot be made: {e.strerror or e}") from None
+    if any(folder.iterdir()):
+        raise RecordFolderInUse(f"record folder {folder} is not empty: a run record needs a folder of its own")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise RecordError(f"record folder {folder} is not writable")
+    return folder
+
+
 class RunRecord:
     """Writes one run's folder. `columns` are the plant.csv columns after `time` (FMU
     inputs then outputs, as the master passes their values to `plant_row`)."""
@@ -94,10 +109,7 @@ class RunRecord:
         log_format = log_format or scenario.bus.log_format
         if log_format not in LOG_FORMATS:
             raise ValueError(f"log_format {log_format!r}: one of {LOG_FORMATS}")
-        self.folder = Path(folder)
-        self.folder.mkdir(parents=True, exist_ok=True)
-        if any(self.folder.iterdir()):
-            raise FileExistsError(f"{self.folder} is not empty: a run record needs a folder of its own")
+        self.folder = claim_folder(Path(folder))
         self.scenario = scenario
         self.metrics = metrics
         self.report = report  # report.png at the end (a batch of runs, e.g. the fault matrix, may skip it)

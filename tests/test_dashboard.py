@@ -1,0 +1,462 @@
+"""`wiprig dashboard` in a real browser (Playwright driving Debian's chromium, headless) against
+real `wiprig run`s over Zenoh on loopback, and replaying a real record.
+
+Each rig gets its own Zenoh port and rig id, each dashboard its own HTTP port; the dashboard is
+started first and the rig once it waits for it, so that it sees the run from its start. What
+the page shows is read from the browser's own copies of the page's data sources (by name:
+`plant`, `status`, `event-log`, `robot-side`...), and compared with the rig's telemetry (a
+Zenoh subscriber of the test's own) and with its record. Screenshots of the live page and of
+the replay go to docs/dashboard/ (docs/dashboard.md shows them), the others to tmp_path.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import socket
+import statistics
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import zenoh
+
+from rig.record.reader import RunReader
+from rig.telemetry.config import TelemetryConfig, zenoh_config
+
+pytestmark = pytest.mark.xdist_group("dashboard")
+
+CHROMIUM = Path("/usr/bin/chromium")  # Debian's (scripts/install-system-deps): Playwright cannot download its own
+DOCS = Path(__file__).resolve().parents[1] / "docs" / "dashboard"
+LAG_BUDGET = 0.25  # s: how far behind the rig a page may be, with a core to spare for it
+BUSY = 3.0  # a 1-minute load above this: the two cores are shared with other jobs, and the budget is twice
+CROWDED_LAG = 2.0  # s: a lockstep rig taking a core, two tabs and the dashboard on two busy cores: bounded, no queue
+WALL_CLOCK = {"wall_time", "real_time_factor", "started_utc", "folder", "telemetry"}  # differ between any two runs
+DEG = 180 / math.pi
+
+
+# -- processes ----------------------------------------------------------------------------------
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Wiprig:
+    """A `wiprig ...` child process whose output is read line by line as it comes."""
+
+    def __init__(self, *args: str) -> None:
+        self.proc = subprocess.Popen([sys.executable, "-m", "rig.cli", *args], stdout=subprocess.PIPE,
+                                     stderr=subprocess.STDOUT, text=True)  # fmt: skip
+        self.lines: list[str] = []
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def _read(self) -> None:
+        for line in self.proc.stdout:
+            self.lines.append(line.rstrip("\n"))
+
+    def wait_for(self, start: str, timeout: float = 60.0) -> str:
+        """The first output line starting with `start`."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            found = [line for line in self.lines if line.startswith(start)]
+            if found:
+                return found[0]
+            assert self.proc.poll() is None, f"wiprig ended ({self.proc.returncode}): {self.lines}"
+            time.sleep(0.05)
+        raise AssertionError(f"no line {start!r} within {timeout} s: {self.lines}")
+
+    def finish(self, timeout: float = 120.0) -> int:
+        return self.proc.wait(timeout)
+
+    def stop(self) -> None:
+        """End it now (SIGTERM: a rig still running leaves a record nobody reads)."""
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            self.proc.wait(30)
+
+
+@pytest.fixture
+def processes() -> Iterator[Callable[..., Wiprig]]:
+    """Start `wiprig` processes; every one is stopped at the end of the test."""
+    started: list[Wiprig] = []
+
+    def start(*args: str) -> Wiprig:
+        started.append(Wiprig(*args))
+        return started[-1]
+
+    yield start
+    for p in reversed(started):
+        p.stop()
+
+
+def dashboard(start: Callable[..., Wiprig], *args: str) -> str:
+    """The address of a dashboard on a free port, once it serves its page."""
+    port = free_port()
+    d = start("dashboard", "--port", str(port), "--connect-timeout", "60", *args)
+    d.wait_for("dashboard: http")
+    return f"http://127.0.0.1:{port}/"
+
+
+def rig(start: Callable[..., Wiprig], rig_id: str, zenoh_port: int, out: Path, *args: str) -> Wiprig:
+    """A `wiprig run` publishing as `rig_id` on its own loopback port, once it is publishing."""
+    r = start("run", "--quiet", "--rig-id", rig_id, "--zenoh-listen", f"tcp/127.0.0.1:{zenoh_port}", "--out", str(out),
+              *args)  # fmt: skip
+    line = r.wait_for("telemetry:")
+    assert f"tcp/127.0.0.1:{zenoh_port} " in line, f"the rig took another port than the one asked: {line}"
+    return r
+
+
+class Telemetry:
+    """The rig's plant samples as the test itself receives them: (t, values) in order."""
+
+    def __init__(self, zenoh_port: int, rig_id: str) -> None:
+        self.session = zenoh.open(zenoh_config(TelemetryConfig(listen=[], connect=[f"tcp/127.0.0.1:{zenoh_port}"])))
+        self.plant: list[tuple[float, dict[str, Any]]] = []
+        self._sub = self.session.declare_subscriber(f"wiprig/{rig_id}/plant", self._on_sample)
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        msg = json.loads(sample.payload.to_bytes())
+        self.plant.append((msg["t"], msg["values"]))
+
+    def latest(self) -> float | None:
+        return self.plant[-1][0] if self.plant else None
+
+    def at(self, t: float) -> dict[str, Any]:
+        return next(v for ts, v in self.plant if abs(ts - t) < 1e-9)
+
+    def close(self) -> None:
+        self.session.close()
+
+
+# -- the browser --------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def browser() -> Iterator[Any]:
+    if not CHROMIUM.exists():
+        pytest.skip(f"no {CHROMIUM}: scripts/install-system-deps installs Debian's chromium")
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as pw:
+        b = pw.chromium.launch(executable_path=str(CHROMIUM), headless=True)
+        yield b
+        b.close()
+
+
+class Page:
+    """A browser tab on the dashboard, reading the page's data sources as the browser has them."""
+
+    def __init__(self, browser: Any, url: str) -> None:
+        # a context of its own: a renderer process of its own, as a tab of another browser would have
+        self.page = browser.new_context(viewport={"width": 1500, "height": 1250}).new_page()
+        self.errors: list[str] = []
+        self.page.on("console", lambda m: self.errors.append(m.text) if m.type == "error" else None)
+        self.page.on("pageerror", lambda e: self.errors.append(str(e)))
+        self.page.goto(url)
+        self.page.wait_for_function("() => window.Bokeh && Bokeh.documents.length > 0", timeout=60_000)
+
+    def data(self, name: str) -> dict[str, list[Any]]:
+        """The columns of the page's source `name`."""
+        return self.page.evaluate(
+            """(name) => { const m = Bokeh.documents[0].get_model_by_name(name);
+                           return Object.fromEntries(Object.entries(m.data).map(([k, v]) => [k, Array.from(v)])) }""",
+            name,
+        )
+
+    def last_t(self) -> float | None:
+        """The time of the newest plant sample the page has (a quicker read than the whole source)."""
+        return self.page.evaluate(
+            "() => { const t = Bokeh.documents[0].get_model_by_name('plant').data.t; return t.length ? t[t.length - 1] : null }"
+        )
+
+    def x_range(self) -> tuple[float, float]:
+        """The plots' time axis [s]."""
+        return tuple(
+            self.page.evaluate(
+                "() => { const r = Bokeh.documents[0].get_model_by_name('plot-tilt').x_range; return [r.start, r.end] }"
+            )
+        )
+
+    def status(self) -> dict[str, str]:
+        s = self.data("status")
+        return dict(zip(s["label"], s["value"], strict=True))
+
+    def sim_time(self) -> float:
+        text = self.status().get("simulated time", "")
+        return float(text.removesuffix(" s")) if text else -1.0
+
+    def rigs(self) -> dict[str, str]:
+        r = self.data("rigs")
+        return dict(zip(r["rig"], r["state"], strict=True))
+
+    def set(self, name: str, value: Any) -> None:
+        """Set a widget's value as a person would (the change goes to the server)."""
+        self.page.evaluate("([name, v]) => { Bokeh.documents[0].get_model_by_name(name).value = v }", [name, value])
+
+    def wait(self, what: Callable[[], bool], timeout: float = 30.0, message: str = "") -> None:
+        deadline = time.monotonic() + timeout
+        while not what():
+            assert time.monotonic() < deadline, message or "the page did not get there in time"
+            time.sleep(0.1)
+
+    def screenshot(self, path: Path) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self.page.screenshot(path=str(path), timeout=60_000)
+
+
+# -- checks -------------------------------------------------------------------------------------
+
+
+def measure_lag(page: Page, telemetry: Telemetry, seconds: float, rtf: float = 1.0) -> list[float]:
+    """How far the page is behind the rig [wall s]: the newest sample the test received minus the
+    newest the page has, in simulated time, over the run's real-time factor."""
+    lags = []
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        rig_t, t = telemetry.latest(), page.last_t()
+        if rig_t is not None and t is not None:
+            lags.append(max(rig_t - t, 0.0) / rtf)
+        time.sleep(0.1)
+    return lags
+
+
+def check_values(shown: dict[str, list[float]], truth: Callable[[float], dict[str, float]]) -> int:
+    """Every row the page shows has the rig's tilt, heading and speed at its time; returns the rows."""
+    for i, t in enumerate(shown["t"]):
+        v = truth(t)
+        assert shown["alpha"][i] == pytest.approx(v["alpha"] * DEG, abs=1e-9), f"tilt at {t}"
+        assert shown["theta"][i] == pytest.approx(v["theta"] * DEG, abs=1e-9), f"heading at {t}"
+        assert shown["v"][i] == pytest.approx(v["v"], abs=1e-12), f"speed at {t}"
+    return len(shown["t"])
+
+
+def record_rows(folder: Path) -> Callable[[float], dict[str, float]]:
+    """The record's plant row at a time (its step grid, within half a step)."""
+    plant = RunReader(folder).plant.read(["time", "alpha", "theta", "v"])
+
+    def at(t: float) -> dict[str, float]:
+        i = int(np.argmin(np.abs(plant["time"] - t)))
+        assert abs(plant["time"][i] - t) < 5e-4, f"no record row at {t}"
+        return {k: float(plant[k][i]) for k in ("alpha", "theta", "v")}
+
+    return at
+
+
+def summary_without_wall_clock(folder: Path) -> dict[str, Any]:
+    return {k: v for k, v in json.loads((folder / "summary.json").read_text()).items() if k not in WALL_CLOCK}
+
+
+# -- live ---------------------------------------------------------------------------------------
+
+
+def test_a_real_time_run_live(browser, processes, tmp_path):
+    """Simulated time advances, the plots and the robot show the plant's own values, the fault
+    is logged and marked, the page keeps within LAG_BUDGET of the rig, and the end is shown."""
+    zport, rig_id = free_port(), f"live{os.getpid()}"
+    page = Page(browser, dashboard(processes, "--connect", f"tcp/127.0.0.1:{zport}"))
+    run = rig(processes, rig_id, zport, tmp_path / "run", "--mode", "realtime", "--duration", "9",
+              "--fault", "bus_off:t=2+0.3")  # fmt: skip
+    telemetry = Telemetry(zport, rig_id)
+    try:
+        page.wait(lambda: page.sim_time() > 1.5, message="the page shows the run")
+        first = page.sim_time()
+        lags = measure_lag(page, telemetry, 4.0)
+        assert page.sim_time() > first + 2.0, "simulated time advances on the page"
+        page.wait(lambda: page.sim_time() > 4.0)
+        page.screenshot(tmp_path / "live-realtime.png")
+
+        log = page.data("event-log")
+        logged = {(n, d.split(" ")[0]) for n, d in zip(log["name"], log["details"], strict=True)}
+        assert {("fault_start", "fault=bus_off:t=2.0+0.3"), ("fault_end", "fault=bus_off:t=2.0+0.3")} <= logged
+        assert {"stale_input", "watchdog"} <= set(log["name"]), "the controller's stale input and the trips"
+        faults = page.data("fault-windows")
+        assert (faults["start"], faults["end"]) == ([pytest.approx(2.0)], [pytest.approx(2.3)]), "shaded on the plots"
+        assert any(abs(t - 2.0) < 1e-6 for t in page.data("event-marks")["t"]), "marked on the time axis"
+
+        shown = page.data("plant")
+        since = telemetry.plant[0][0]  # the test's subscriber joined after the dashboard
+        seen = {c: [x for x, t in zip(v, shown["t"], strict=True) if t >= since] for c, v in shown.items()}
+        assert check_values(seen, telemetry.at) > 100, "the plots show the telemetry's own samples"
+        robot = page.data("robot-side")
+        assert robot["alpha"][0] == pytest.approx(telemetry.at(robot["t"][0])["alpha"], abs=1e-12), "the picture's tilt"
+        assert page.data("commanded")["t"], "the commanded torques are drawn"
+        assert page.status()["controller"] in ("armed", "stale input", "safe")
+
+        assert run.finish() == 0
+        page.wait(lambda: page.rigs().get(rig_id) == "ended", timeout=10, message="the rig's end is shown")
+        assert page.status()["rig"] == "ended"
+        check_values(shown, record_rows(tmp_path / "run"))
+    finally:
+        telemetry.close()
+    print(f"\nlive, real time: page behind the rig by median {1000 * statistics.median(lags):.0f} ms, "
+          f"max {1000 * max(lags):.0f} ms over {len(lags)} readings (load {os.getloadavg()[0]:.1f})")  # fmt: skip
+    budget = LAG_BUDGET * (2 if os.getloadavg()[0] > BUSY else 1)
+    assert statistics.median(lags) < budget, f"behind the rig by {lags}"
+    assert page.errors == [], "no errors in the browser's console"
+
+
+def test_lockstep_at_full_rate_changes_nothing_whoever_watches(browser, processes, tmp_path):
+    """A lockstep run publishes several times faster than real time: a page keeps up, a slow tab
+    (CPU throttled 20 times) and a tab closed mid-run slow neither it nor the run, whose record
+    is the same, to the byte, as that of the same run with no dashboard."""
+    zport, rig_id = free_port(), f"lock{os.getpid()}"
+    url = dashboard(processes, "--connect", f"tcp/127.0.0.1:{zport}")
+    page, slow = Page(browser, url), Page(browser, url)
+    slow.page.context.new_cdp_session(slow.page).send("Emulation.setCPUThrottlingRate", {"rate": 20})
+    args = ("--duration", "45", "--seed", "7", "--fault", "bus_off:t=25+0.3", "--fault", "push:force=60:t=35+0.2")
+    run = rig(processes, rig_id, zport, tmp_path / "watched", *args)
+    telemetry = Telemetry(zport, rig_id)
+    try:
+        page.wait(lambda: page.sim_time() > 5.0)
+        t0, w0 = telemetry.latest(), time.monotonic()
+        lags = measure_lag(page, telemetry, 2.0)
+        rtf = (telemetry.latest() - t0) / (time.monotonic() - w0)
+        lags = [lag / rtf for lag in lags]
+        assert slow.sim_time() > 0, "the slow tab is served too"
+        Page(browser, url).page.close()  # a tab opened and closed mid-run
+        alone = rig(processes, f"alone{os.getpid()}", free_port(), tmp_path / "alone", *args)  # the same, unwatched
+        page.set("window", 30)  # the run's last 30 s, the faults and the turn's end, in docs/dashboard.md's picture
+        page.wait(lambda: page.x_range()[1] - page.x_range()[0] == pytest.approx(30), timeout=10,
+                  message="the window widens")  # fmt: skip
+        assert run.finish() == 0
+        page.wait(lambda: page.status()["rig"] == "ended", timeout=10)
+        page.screenshot(DOCS / "live.png")
+        assert page.rigs()[rig_id] == "ended" and page.data("rigs")["scenario"] == ["default"]
+    finally:
+        telemetry.close()
+    print(f"\nlive, lockstep at x{rtf:.1f} real time: page behind by median {1000 * statistics.median(lags):.0f} ms, "
+          f"max {1000 * max(lags):.0f} ms over {len(lags)} readings (load {os.getloadavg()[0]:.1f})")  # fmt: skip
+    assert statistics.median(lags) < CROWDED_LAG, f"behind the rig by {lags}"
+
+    assert alone.finish() == 0
+    assert (tmp_path / "watched/plant.csv").read_bytes() == (tmp_path / "alone/plant.csv").read_bytes()
+    assert summary_without_wall_clock(tmp_path / "watched") == summary_without_wall_clock(tmp_path / "alone")
+    assert page.errors == [] and slow.errors == []
+
+
+def test_two_rigs_are_listed_and_a_rig_that_starts_again_is_followed(browser, processes, tmp_path):
+    """Both rigs in the list; the one that ends is shown ended, the other running; the same rig
+    id started again is running again, on the same page, from its new run's start."""
+    port_a, port_b = free_port(), free_port()
+    a, b = f"a{os.getpid()}", f"b{os.getpid()}"
+    page = Page(
+        browser, dashboard(processes, "--connect", f"tcp/127.0.0.1:{port_a}", "--connect", f"tcp/127.0.0.1:{port_b}")
+    )
+    run_a = rig(processes, a, port_a, tmp_path / "a1", "--mode", "realtime", "--duration", "10")
+    rig(processes, b, port_b, tmp_path / "b", "--mode", "realtime", "--duration", "40")
+    page.wait(lambda: page.rigs() == {a: "running", b: "running"}, message=f"both rigs listed: {page.rigs()}")
+    page.page.get_by_text(a, exact=True).click()  # pick rig a in the list
+    page.wait(lambda: page.status()["rig"] == "running" and page.sim_time() > 2.5)
+    page.screenshot(tmp_path / "two-rigs.png")
+    assert run_a.finish() == 0
+    page.wait(lambda: page.rigs() == {a: "ended", b: "running"}, timeout=10, message=f"a ended: {page.rigs()}")
+    ended_at = page.sim_time()
+
+    rig(processes, a, port_a, tmp_path / "a2", "--mode", "realtime", "--duration", "4")
+    page.wait(lambda: page.rigs()[a] == "running", timeout=15, message="the new run of rig a is seen")
+    page.wait(lambda: 0 < page.sim_time() < ended_at - 1, timeout=15, message="and shown from its start")
+    assert page.errors == []
+
+
+# -- replay -------------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def record(tmp_path_factory) -> Path:
+    folder = tmp_path_factory.mktemp("record") / "run"
+    args = ["run", "--quiet", "--no-telemetry", "--duration", "12", "--fault", "bus_off:t=2+0.3", "--out", str(folder)]
+    r = subprocess.run([sys.executable, "-m", "rig.cli", *args], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    return folder
+
+
+def test_a_record_replayed(browser, processes, record):
+    """At replay time T the page shows the record's values at T, the picture included; play moves on."""
+    page = Page(browser, dashboard(processes, "--replay", str(record)))
+    truth = record_rows(record)
+    for T, faults, controller in ((2.1, "bus_off:t=2.0+0.3", "stale input"), (6.0, "none", "armed")):
+        page.set("replay-time", T)
+        page.wait(lambda T=T: page.sim_time() == T, message=f"the page at {T} s")
+        shown = page.data("plant")
+        assert shown["t"][-1] == pytest.approx(T), "the plots end at T"
+        assert check_values(shown, truth) > 100
+        robot = page.data("robot-side")
+        assert robot["t"][0] == pytest.approx(T) and robot["alpha"][0] == pytest.approx(truth(T)["alpha"], abs=1e-12)
+        status = page.status()
+        assert (status["faults"], status["controller"]) == (faults, controller)
+    assert "fault_start" in page.data("event-log")["name"]
+    assert min(page.data("bus")["load"]) == 0.0, "the bus load falls to nothing while the bus is off"
+    page.screenshot(DOCS / "replay.png")
+
+    page.page.get_by_text("play / ").click()
+    page.wait(lambda: page.sim_time() > 7.0, timeout=10, message="play moves the replay on")
+    page.page.get_by_text("play / ").click()
+    assert page.errors == []
+
+
+# -- what a page holds, and bad input -------------------------------------------------------------
+
+
+def test_an_hour_of_telemetry_holds_no_more_than_a_window():
+    """An hour of a rig's telemetry at its full rate through a feed and a page (no browser: the
+    page's own sources): every buffer stays at its capacity, every source at about a window."""
+    from bokeh.document import Document
+
+    from rig.dashboard.feed import CAPACITY
+    from rig.dashboard.live import RigFeed
+    from rig.dashboard.page import Page as DashboardPage
+
+    feed = RigFeed("hour")
+    page = DashboardPage(Document(), lambda: {"hour": feed}, "test", replay=False)
+    seq = {"plant": 0, "controller/lqr": 0, "events": 0}
+
+    def send(key: str, t: float, **fields: Any) -> None:
+        feed.on_sample(key, json.dumps({"t": t, "seq": seq[key], **fields}).encode())
+        seq[key] += 1
+
+    for second in range(3600):
+        for k in range(100):
+            t = second + k / 100
+            send("plant", t, values={"alpha": 0.01, "theta": t / 100, "v": 0.5, "x": t, "y": 0.0, "tau_L": 0.1,
+                                     "tau_R": 0.1, "friction_use": 0.0, "phi_L": t, "phi_R": t})  # fmt: skip
+            if k % 2 == 0:
+                send("controller/lqr", t, values={"e_v": 0.0, "tau_L": 0.1, "tau_R": 0.1})
+        send("events", second + 0.5, source="plant", name="slip_start", details={})
+        if second % 10 == 0:
+            page._update(10.0)
+    assert feed.plant.rows == 360_000 and feed.plant.latest()["t"] == pytest.approx(3599.99)
+    assert feed.plant.read()[1]["t"].size == CAPACITY
+    assert len(feed.events.upto(math.inf)) == 1000
+    assert len(page.plots.sources["plant"].data["t"]) <= 1.6 * 100 * 10, "a window and a half of rows"
+    assert len(page.log.data["t"]) == 200
+
+
+def test_bad_input_is_one_line_naming_it(record, tmp_path):
+    def wiprig(*args: str) -> subprocess.CompletedProcess:
+        return subprocess.run([sys.executable, "-m", "rig.cli", "dashboard", *args], capture_output=True, text=True,
+                              timeout=120)  # fmt: skip
+
+    r = wiprig("--replay", str(tmp_path), "--port", str(free_port()))
+    assert r.returncode == 2 and r.stderr.count("\n") == 1 and f"--replay {tmp_path}: not a run record" in r.stderr
+
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        r = wiprig("--replay", str(record), "--port", str(port))
+    assert r.returncode == 2 and r.stderr.count("\n") == 1 and f"port {port} is in use" in r.stderr
+
+    nobody = free_port()
+    r = wiprig("--connect", f"tcp/127.0.0.1:{nobody}", "--connect-timeout", "1", "--port", str(free_port()))
+    assert r.returncode == 2 and r.stderr.count("\n") == 1
+    assert f"nothing answered at tcp/127.0.0.1:{nobody} within 1 s" in r.stderr
