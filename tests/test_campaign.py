@@ -378,10 +378,12 @@ def test_rig_campaign_requirements_fail_with_the_interval_the_worst_cases_and_th
     )
     assert falls, out
     assert float(falls[3]) >= 2.0
-    fell = re.findall(
-        r"  (lqr/\d{4}): fell at [\d.]+ s \(plant.m_body=[\d.]+, plant.alpha_0=0.9, faults: none\); "
-        r"record: (\S+)",
-        out,
+    fell = set(  # a set: pytest's short summary may repeat the message
+        re.findall(
+            r"  (lqr/\d{4}): fell at [\d.]+ s \(plant.m_body=[\d.]+, plant.alpha_0=0.9, faults: none\); "
+            r"record: (\S+)",
+            out,
+        )
     )
     assert len(fell) == int(falls[1]), out
     tilt = re.search(
@@ -390,9 +392,9 @@ def test_rig_campaign_requirements_fail_with_the_interval_the_worst_cases_and_th
         out,
     )
     assert tilt, out
-    worst = re.findall(r"  (lqr/\d{4}): tilt_rms_settled [\d.e-]+( \(fell\))? \(.*\); record: (\S+)", out)
+    worst = set(re.findall(r"  (lqr/\d{4}): tilt_rms_settled [\d.e-]+( \(fell\))? \(.*\); record: (\S+)", out))
     assert len(worst) == 4 and any(not f for _, f, _ in worst), "cases that stayed up too"
-    for _, record in fell + [(c, r) for c, _, r in worst]:
+    for _, record in [*fell, *((c, r) for c, _, r in worst)]:
         assert Path(record).is_relative_to(records) and (Path(record) / "plant.csv").is_file(), record
     kept = records / "test_user.py_test_tilts_little" / "campaign0"
     assert (kept / "campaign.md").is_file() and (kept / "results.csv").is_file(), "the report beside the records"

@@ -20,6 +20,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections import Counter
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -28,6 +29,7 @@ import numpy as np
 import pytest
 import zenoh
 
+from rig.dashboard.events import MARKED, kind
 from rig.record.reader import RunReader
 from rig.telemetry.config import TelemetryConfig, zenoh_config
 
@@ -240,6 +242,20 @@ def check_values(shown: dict[str, list[float]], truth: Callable[[float], dict[st
     return len(shown["t"])
 
 
+def recorded_events(folder: Path) -> dict[str, list]:
+    """A record's events as an event log's columns."""
+    events = [json.loads(line) for line in (folder / "events.jsonl").read_text().splitlines()]
+    return {"t": [e["time"] for e in events], "source": [e["source"] for e in events], "name": [e["name"] for e in events]}
+
+
+def logged_events(log: dict[str, list], until: float) -> dict[tuple[str, str], int]:
+    """How often each (source, name) of the kinds marked on the plots occurs before `until`: a
+    live page may join after the run's start, and the controller's last words come after the
+    rig stopped publishing."""
+    rows = zip(log["t"], log["source"], log["name"], strict=True)
+    return dict(Counter((s, n) for t, s, n in rows if t < until and kind({"name": n}) in MARKED))
+
+
 def record_rows(folder: Path) -> Callable[[float], dict[str, float]]:
     """The record's plant row at a time (its step grid, within half a step)."""
     plant = RunReader(folder).plant.read(["time", "alpha", "theta", "v"])
@@ -278,7 +294,7 @@ def test_a_real_time_run_live(browser, processes, tmp_path):
         log = page.data("event-log")
         logged = {(n, d.split(" ")[0]) for n, d in zip(log["name"], log["details"], strict=True)}
         assert {("fault_start", "fault=bus_off:t=2.0+0.3"), ("fault_end", "fault=bus_off:t=2.0+0.3")} <= logged
-        assert {"stale_input", "watchdog"} <= set(log["name"]), "the controller's stale input and the trips"
+        assert "stale_input" in log["name"], "the controller's stale input is logged"
         faults = page.data("fault-windows")
         assert (faults["start"], faults["end"]) == ([pytest.approx(2.0)], [pytest.approx(2.3)]), "shaded on the plots"
         assert any(abs(t - 2.0) < 1e-6 for t in page.data("event-marks")["t"]), "marked on the time axis"
@@ -296,6 +312,10 @@ def test_a_real_time_run_live(browser, processes, tmp_path):
         page.wait(lambda: page.rigs().get(rig_id) == "ended", timeout=10, message="the rig's end is shown")
         assert page.status()["rig"] == "ended"
         check_values(shown, record_rows(tmp_path / "run"))
+        # Which trips a bus-off causes depends on timing in real time (a controller whose input went
+        # stale first may disarm the drives itself): the page logs what the rig's record says.
+        shown_log, recorded_log = page.data("event-log"), recorded_events(tmp_path / "run")
+        assert logged_events(shown_log, 9.0) == logged_events(recorded_log, 9.0)
     finally:
         telemetry.close()
     print(f"\nlive, real time: page behind the rig by median {1000 * statistics.median(lags):.0f} ms, "
