@@ -245,7 +245,11 @@ def check_values(shown: dict[str, list[float]], truth: Callable[[float], dict[st
 def recorded_events(folder: Path) -> dict[str, list]:
     """A record's events as an event log's columns."""
     events = [json.loads(line) for line in (folder / "events.jsonl").read_text().splitlines()]
-    return {"t": [e["time"] for e in events], "source": [e["source"] for e in events], "name": [e["name"] for e in events]}
+    return {
+        "t": [e["time"] for e in events],
+        "source": [e["source"] for e in events],
+        "name": [e["name"] for e in events],
+    }
 
 
 def logged_events(log: dict[str, list], until: float) -> dict[tuple[str, str], int]:
