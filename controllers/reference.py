@@ -14,6 +14,8 @@ from bisect import bisect_right
 from collections.abc import Iterable, Mapping
 from typing import Any, NamedTuple
 
+import numpy as np
+
 
 class Reference(NamedTuple):
     """Where the robot should be: distance along its path and heading, with their rates."""
@@ -59,3 +61,12 @@ class ReferenceProfile:
         i = max(bisect_right(self.t, t) - 1, 0)
         dt = t - self.t[i]
         return Reference(self.s[i] + self.v[i] * dt, self.v[i], self.theta[i] + self.omega[i] * dt, self.omega[i])
+
+    def at_times(self, t: np.ndarray) -> np.ndarray:
+        """`at` for many times at once, as rows (s, v, theta, omega): a record's thousands of
+        rows in one pass, with the same arithmetic as `at`."""
+        t = np.asarray(t, dtype=float)
+        i = np.maximum(np.searchsorted(self.t, t, side="right") - 1, 0)
+        dt = t - np.asarray(self.t)[i]
+        v, omega = np.asarray(self.v)[i], np.asarray(self.omega)[i]
+        return np.column_stack([np.asarray(self.s)[i] + v * dt, v, np.asarray(self.theta)[i] + omega * dt, omega])

@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import socket
 import statistics
 import subprocess
@@ -311,6 +312,7 @@ def test_a_real_time_run_live(browser, processes, tmp_path):
         assert robot["alpha"][0] == pytest.approx(telemetry.at(robot["t"][0])["alpha"], abs=1e-12), "the picture's tilt"
         assert page.data("commanded")["t"], "the commanded torques are drawn"
         assert page.status()["controller"] in ("armed", "stale input", "safe")
+        assert re.fullmatch(r"p99 \d+ µs", page.status()["lateness"]), "the last second's lateness p99"
 
         assert run.finish() == 0
         page.wait(lambda: page.rigs().get(rig_id) == "ended", timeout=10, message="the rig's end is shown")

@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from rig.scenario import (
@@ -291,3 +292,14 @@ def test_disturbances_of_every_kind(tmp_path: Path) -> None:
 def test_no_disturbances_gives_zeros() -> None:
     s = load_scenario("default", ["disturbance=[]"])
     assert s.disturbances_at(3.0) == {name: 0.0 for name in plant_inputs()}
+
+
+def test_references_at_many_times_are_reference_at_each() -> None:
+    """The record's tracking metrics take the references of all rows at once: the same numbers,
+    to the bit, as the controller's one-at-a-time profile, at and around every step time."""
+    s = load_scenario("default")
+    steps = [step.t for step in s.reference.steps]
+    assert steps, "the default scenario has reference steps"
+    t = np.sort(np.concatenate([np.linspace(-0.5, s.rig.duration + 1, 3001), steps, np.nextafter(steps, 0)]))
+    one_by_one = np.array([s.reference_at(x) for x in t])
+    assert np.array_equal(s.references_at(t), one_by_one)

@@ -5,7 +5,8 @@ pyproject.toml that declares a `wiprig.controllers` entry point) and is given to
 three ways: as a file (`path/law.py:Class`), as an importable module (`pkg.module:Class`)
 and by its entry-point name once the package is installed. Each runs in-process and keeps
 the robot up; its parameters are checked against its signature; a user's pytest file
-passes with it. Over vcan, in its own process: tests/vcan/test_cross_process.py.
+passes with it. Over vcan, in its own process: tests/vcan/test_cross_process.py, with
+the same law (tests/user_law.py) given by its file.
 """
 
 from __future__ import annotations
@@ -18,28 +19,10 @@ import textwrap
 from pathlib import Path
 
 import pytest
+from user_law import LAW
 
 ROOT = Path(__file__).resolve().parents[1]
 WIPRIG = ROOT / ".venv" / "bin" / "wiprig"
-
-LAW = '''
-"""A user's law: the rig's LQR with this user's own weights, and what it reports."""
-
-from controllers.laws.lqr import LQR
-
-
-class Upright:
-    name = "upright"
-
-    def __init__(self, model, period, tilt_weight=200.0):
-        self.lqr = LQR(model, period=period, q=(4.0, 10.0, tilt_weight, 1.0, 50.0, 2.0))
-
-    def control(self, x, ref):
-        return self.lqr.control(x, ref)
-
-    def internals(self):
-        return {"k_alpha": float(self.lqr.K[0, 2])}
-'''
 
 PYPROJECT = """
 [build-system]

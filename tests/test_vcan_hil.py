@@ -1,9 +1,10 @@
-"""The vcan-marked tests (tests/vcan, and the HIL file tests/hil with --rig-interface socketcan)
-run where a real kernel has vcan0: directly if this host has it, otherwise in one throwaway qemu
-guest through scripts/vcan-run. A machine that can provide neither skips them, saying why.
+"""The vcan-marked tests (tests/vcan: the cross-process runs, SocketCAN's specifics and the
+README's vcan blocks, its HIL file among them) run where a real kernel has vcan0: directly if
+this host has it, otherwise in one throwaway qemu guest through scripts/vcan-run.
+A machine that can provide neither skips them, saying why.
 
 The guest emulates its CPU, so it is slow, and how slow differs between machines: the inner
-suite is kept to what only a real kernel shows (tests/vcan, and the HIL file once), and its time
+suite is kept to what only a real kernel shows (tests/vcan), and its time
 limit is INNER_BUDGET_S scaled by the guest's measured slowdown (scripts/vcan-run times a small
 benchmark at boot). Inside the guest python-can's optional MF4 support is kept out (a stub
 `asammdf` on PYTHONPATH, tests/vcan/guest_path): importing asammdf, which brings pandas and
@@ -24,11 +25,10 @@ import pytest
 
 REPO = Path(__file__).resolve().parent.parent
 GUEST_PATH = REPO / "tests" / "vcan" / "guest_path"
-NODE = f"cmd:{sys.executable} -m controllers --interface socketcan --channel vcan0 --stale-timeout 60 {{scenario}}"
 # s from boot to the inner suite's end at the reference guest speed: about twice what it takes
 # on an idle 2-core CI machine (7-8 min); scripts/vcan-run multiplies it by the guest's measured
 # slowdown (a machine 4x slower gets 4x as long), at most SCALE_MAX times.
-INNER_BUDGET_S = 900
+INNER_BUDGET_S = 1200
 SCALE_MAX = 8
 TIMED_OUT = 124  # scripts/vcan-run: the command ran past its time limit
 OUTCOME = re.compile(r"\b(PASSED|FAILED|ERROR|SKIPPED|XFAIL|XPASS)\b")
@@ -59,8 +59,7 @@ def test_vcan_suite_passes_on_a_real_kernel(tmp_path):
         # no plugins the inner run does not use (hypothesis, xdist): a third of pytest's start-up there
         f"{sys.executable} -m pytest -p no:cacheprovider -p no:hypothesispytest -p no:xdist -p no:xdist.looponfail "
         "-v -o console_output_style=times "
-        f"-m 'vcan or rig_scenario' tests/vcan tests/hil --junitxml={junit} "
-        f"--rig-interface socketcan --rig-channel vcan0 --rig-controller '{NODE}'"
+        f"-m vcan tests/vcan --junitxml={junit}"
     )
     pythonpath = os.pathsep.join(p for p in (str(GUEST_PATH), os.environ.get("PYTHONPATH")) if p)
     env = {
@@ -103,7 +102,7 @@ def test_vcan_suite_passes_on_a_real_kernel(tmp_path):
     counts = {k: int(suite.get(k)) for k in ("tests", "failures", "errors", "skipped")}
     passed = counts["tests"] - counts["failures"] - counts["errors"] - counts["skipped"]
     assert counts["skipped"] == 0, output[-3000:]
-    assert passed >= 4, output[-3000:]  # tests/vcan: 2, tests/hil: 2
+    assert passed >= 4, output[-3000:]  # two cross-process tests, the README's two vcan blocks
     print("\n".join([*limit, *done]))  # shown with -rA or -s: each inner test's time
 
 

@@ -86,8 +86,8 @@ class Feed:
 
 
 def lateness_text(p99_us: float | None, max_us: float | None = None) -> str:
-    """Lateness as the status line says it: the p99 when known, else the maximum (the rig's
-    timing key carries the last step's and the maximum's, not a p99), else none: lockstep."""
+    """Lateness as the status line says it: the p99 when known (the rig's timing key has the
+    last second's), else the maximum (a rig of an older version), else none: lockstep."""
     if p99_us is not None:
         return f"p99 {p99_us:.0f} µs"
     if max_us is not None:

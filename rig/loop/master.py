@@ -72,13 +72,20 @@ class Lateness:
     overruns: int = 0
     skipped_steps: int = 0
 
-    def summary(self, step: float) -> dict[str, Any]:
-        a = np.asarray(self.values) if self.values else np.zeros(1)
+    def percentiles(self, last: int | None = None) -> dict[str, float]:
+        """p50, p99 and maximum [us] of the whole run, or of its `last` steps (the timing key's
+        period); zeros before the first step."""
+        a = np.asarray(self.values[-last:] if last else self.values) if self.values else np.zeros(1)
         return {
-            "steps": len(self.values),
             "p50_us": float(np.percentile(a, 50) * 1e6),
             "p99_us": float(np.percentile(a, 99) * 1e6),
             "max_us": float(a.max() * 1e6),
+        }
+
+    def summary(self, step: float) -> dict[str, Any]:
+        return {
+            "steps": len(self.values),
+            **self.percentiles(),
             "overruns": self.overruns,
             "skipped_steps": self.skipped_steps,
             "step_us": step * 1e6,
@@ -446,6 +453,7 @@ class Master:
         self.telemetry.bus(t, self.metrics.bus_snapshot(), final=final)
         wall = time.perf_counter() - self._wall0
         late = self.lateness.values
+        period = {f"lateness_{k}": v for k, v in self.lateness.percentiles(last=max(1, round(1.0 / self.dt))).items()}
         self.telemetry.timing(
             t,
             {
@@ -453,7 +461,7 @@ class Master:
                 "mode": self.s.rig.mode,
                 "wall_s": wall,
                 "lateness_us": late[-1] * 1e6 if late else None,
-                "lateness_max_us": max(late[-1000:]) * 1e6 if late else None,
+                **(period if late else dict.fromkeys(period)),
                 "overruns": self.lateness.overruns,
                 "skipped_steps": self.lateness.skipped_steps,
             },

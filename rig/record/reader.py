@@ -10,7 +10,7 @@
     record.events                                   events.jsonl, one dict per event
     record.frames                                   the bus log's data frames, decoded
     record.messages(["Axis8_Heartbeat"])            only these messages' frames (quicker)
-    record.drives_never_armed()                     drives whose heartbeat never said CLOSED_LOOP_CONTROL
+    record.drives_never_armed()                     drives that never armed (summary.json's counts)
 
 A record is readable however its run ended (rig.record.writer says how it is written): a
 last CSV line cut short by a crash is not a row, and a record without summary.json is one
@@ -34,6 +34,8 @@ import numpy as np
 
 from can_dbc.codec import rig_database
 from rig.scenario import Scenario, load_scenario
+
+SIDE_NAMES = {"L": "left", "R": "right"}  # summary.json's drive keys (the master's) as the DBC's sides
 
 Stream = list[tuple[float, dict[str, float]]]  # one message's decoded frames: (time, signal values)
 
@@ -136,19 +138,12 @@ class RunReader:
         return {name: [] for name in names} | self._decode({db.message(name).frame_id for name in names})
 
     def drives_never_armed(self) -> list[str]:
-        """The sides ("left", "right") whose drive never reported CLOSED_LOOP_CONTROL in its
-        heartbeat: what the bus carried, which is how one tells a real drive's state too. A
+        """The sides ("left", "right") whose drive never armed (entered closed-loop control, the
+        only state in which it applies torque), by the drives' own counts in summary.json. A
         controller that never arms the drives leaves a robot that may well stay up (an upright
         pendulum with no torque), which is not a controller that balanced it."""
-        db = rig_database()
-        heartbeats = {side: f"Axis{node}_Heartbeat" for side, node in db.drive_nodes().items()}
-        armed = {side: db.choice(name, "Axis_State", "CLOSED_LOOP_CONTROL") for side, name in heartbeats.items()}
-        streams = self.messages(list(heartbeats.values()))
-        return [
-            side
-            for side, name in heartbeats.items()
-            if not any(v["Axis_State"] == armed[side] for _, v in streams[name])
-        ]
+        drives = self.summary.get("drives") or {}
+        return [SIDE_NAMES[side] for side, drive in drives.items() if not drive["counters"].get("arms")]
 
     def _decode(self, ids: set[int] | None) -> dict[str, Stream]:
         """The bus log's data frames with these IDs (all when None), decoded, by message name."""

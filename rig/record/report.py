@@ -144,7 +144,7 @@ def distance(plant: Mapping[str, np.ndarray], scenario: Scenario) -> np.ndarray:
 
 def references(t: np.ndarray, scenario: Scenario) -> np.ndarray:
     """Rows (s_ref, v_ref, theta_ref, omega_ref) at the times t."""
-    return np.array([scenario.reference_at(x) for x in t]).reshape(-1, 4)
+    return scenario.references_at(t)
 
 
 def _rate(t: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -153,7 +153,7 @@ def _rate(t: np.ndarray, y: np.ndarray) -> np.ndarray:
 
 
 def _refs(p: dict[str, np.ndarray], s: Scenario) -> np.ndarray:
-    """references() at p's times, computed once per block (a Python call per row)."""
+    """references() at p's times, computed once per block."""
     if "_references" not in p:
         p["_references"] = references(p["time"], s)
     return p["_references"]

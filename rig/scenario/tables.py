@@ -19,7 +19,10 @@ import functools
 import math
 import re
 from collections.abc import Callable, Sequence
-from typing import Annotated, Any, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Literal
+
+if TYPE_CHECKING:
+    import numpy as np
 
 from pydantic import (
     BaseModel,
@@ -346,6 +349,10 @@ class Scenario(_Table):  # noqa: PLW1641 - pydantic models are not hashed: equal
     def reference_at(self, t: float) -> Reference:
         """(s_ref, v_ref, theta_ref, omega_ref) at time t; theta_ref starts at the plant's theta_0."""
         return self._reference.at(t)
+
+    def references_at(self, t: np.ndarray) -> np.ndarray:
+        """`reference_at` for an array of times, as rows (s_ref, v_ref, theta_ref, omega_ref)."""
+        return self._reference.at_times(t)
 
     def disturbances_at(self, t: float) -> dict[str, float]:
         """The sum of the disturbances on each of the FMU's inputs at time t (every input, zeros included)."""

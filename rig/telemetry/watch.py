@@ -362,7 +362,7 @@ def view_rows(w: Watcher) -> list[tuple[str, str]]:
         v = _value(w, "inputs", f"tau_{side}")
         return v if v is not None else _value(w, "plant", f"tau_{side}")
 
-    lateness = timing.get("lateness_us")
+    late_p99 = timing.get("lateness_p99_us")
     late_max = timing.get("lateness_max_us")
     ev = w.last_event
     rows = [
@@ -383,7 +383,7 @@ def view_rows(w: Watcher) -> list[tuple[str, str]]:
         (
             "lateness",
             (
-                f"{_fmt(lateness, digits=0, unit=' us')}  (max {_fmt(late_max, digits=0, unit=' us')})  "
+                f"p99 {_fmt(late_p99, digits=0, unit=' us')}  max {_fmt(late_max, digits=0, unit=' us')}  "
                 f"rtf {_fmt(timing.get('rtf'), digits=3)}"
             ),
         ),

@@ -4,7 +4,8 @@ simulated second is expensive, so each test starts as few processes as it can.
 
 - the rig in this process and the controller node in its own (`python -m controllers`), in
   lockstep and in real time, with a third process logging the bus (python-can's logger): one
-  node and one logger for both runs. One law is enough here: the transport does not depend on
+  node and one logger for both runs. The node runs a user's law given by its file, outside
+  the repository (tests/user_law.py). One law is enough here: the transport does not depend on
   it; each law's node starting as a process is checked on the host
   (tests/test_vcan_hil.py::test_each_law_starts_as_a_node_process), each law's closed loop on
   the virtual bus by its own tests.
@@ -25,6 +26,7 @@ from pathlib import Path
 import can
 import cantools
 import pytest
+from user_law import write_law
 
 from can_dbc import DBC_DIR
 from can_dbc.bus import open_bus
@@ -73,7 +75,7 @@ def test_rig_and_controller_in_separate_processes_over_vcan0(tmp_path):
         "-m",
         "controllers",
         "--controller",
-        "lqr",
+        write_law(tmp_path),
         "--scenario",
         "default",
         "--interface",
