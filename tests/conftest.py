@@ -26,12 +26,25 @@ def plant_fmu3(built_fmus: None) -> Path:
     return fmu_path(3)
 
 
+# The xdist groups that take longest (each runs on one worker, minutes for the first ones), started
+# first: a long group that starts last is a tail during which the other worker has nothing to do.
+LONG_GROUPS = ("dashboard", "campaign", "bench", "rig-default-run", "report-runs", "zenoh")
+
+
+def _group(item: pytest.Item) -> str | None:
+    marker = item.get_closest_marker("xdist_group")
+    return (marker.args[0] if marker.args else marker.kwargs.get("name")) if marker else None
+
+
 @pytest.hookimpl(tryfirst=True)  # before xdist reads the xdist_group markers
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     """`make test` runs the `serial` and `vcan_guest` tests in parts of their own; a plain
-    `pytest -n N` does not, so there they at least never run beside each other (one worker)."""
+    `pytest -n N` does not, so there they at least never run beside each other (one worker).
+    In a parallel run the long groups come first (LONG_GROUPS), the rest in collection order."""
     if not os.environ.get("PYTEST_XDIST_WORKER"):
         return
     for item in items:
         if item.get_closest_marker("serial") or item.get_closest_marker("vcan_guest"):
             item.add_marker(pytest.mark.xdist_group("alone"), append=False)
+    rank = {group: i for i, group in enumerate(LONG_GROUPS)}
+    items.sort(key=lambda item: rank.get(_group(item) or "", len(rank)))

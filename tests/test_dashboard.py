@@ -339,7 +339,7 @@ def test_lockstep_at_full_rate_changes_nothing_whoever_watches(browser, processe
     url = dashboard(processes, "--connect", f"tcp/127.0.0.1:{zport}")
     page, slow = Page(browser, url), Page(browser, url)
     slow.page.context.new_cdp_session(slow.page).send("Emulation.setCPUThrottlingRate", {"rate": 20})
-    args = ("--duration", "45", "--seed", "7", "--fault", "bus_off:t=25+0.3", "--fault", "push:force=60:t=35+0.2")
+    args = ("--duration", "20", "--seed", "7", "--fault", "bus_off:t=10+0.3", "--fault", "push:force=60:t=15+0.2")
     run = rig(processes, rig_id, zport, tmp_path / "watched", *args)
     telemetry = Telemetry(zport, rig_id)
     try:
@@ -351,8 +351,8 @@ def test_lockstep_at_full_rate_changes_nothing_whoever_watches(browser, processe
         assert slow.sim_time() > 0, "the slow tab is served too"
         Page(browser, url).page.close()  # a tab opened and closed mid-run
         alone = rig(processes, f"alone{os.getpid()}", free_port(), tmp_path / "alone", *args)  # the same, unwatched
-        page.set("window", 30)  # the run's last 30 s, the faults and the turn's end, in docs/dashboard.md's picture
-        page.wait(lambda: page.x_range()[1] - page.x_range()[0] == pytest.approx(30), timeout=10,
+        page.set("window", 20)  # the whole run, the drive-off and both faults, in docs/dashboard.md's picture
+        page.wait(lambda: page.x_range()[1] - page.x_range()[0] == pytest.approx(20), timeout=10,
                   message="the window widens")  # fmt: skip
         assert run.finish() == 0
         page.wait(lambda: page.status()["rig"] == "ended", timeout=10)
@@ -379,7 +379,7 @@ def test_two_rigs_are_listed_and_a_rig_that_starts_again_is_followed(browser, pr
         browser, dashboard(processes, "--connect", f"tcp/127.0.0.1:{port_a}", "--connect", f"tcp/127.0.0.1:{port_b}")
     )
     run_a = rig(processes, a, port_a, tmp_path / "a1", "--mode", "realtime", "--duration", "10")
-    rig(processes, b, port_b, tmp_path / "b", "--mode", "realtime", "--duration", "40")
+    rig(processes, b, port_b, tmp_path / "b", "--mode", "realtime", "--duration", "25")  # runs on past a's end
     page.wait(lambda: page.rigs() == {a: "running", b: "running"}, message=f"both rigs listed: {page.rigs()}")
     page.page.get_by_text(a, exact=True).click()  # pick rig a in the list
     page.wait(lambda: page.status()["rig"] == "running" and page.sim_time() > 2.5)

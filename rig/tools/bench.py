@@ -86,8 +86,8 @@ FULL = Plan(
     scale_repeats=1,
     sweep_s=5.0,
 )
-QUICK = Plan(
-    repeats=3, bare_steps=2_000, loop_s=2.0, realtime_s=2.0, scale_s=(2.0, 5.0, 10.0), scale_repeats=1, sweep_s=1.0
+QUICK = Plan(  # every figure, briefly: what the tests check is that each is there and sane
+    repeats=2, bare_steps=1_000, loop_s=1.0, realtime_s=1.0, scale_s=(1.0, 2.0, 4.0), scale_repeats=1, sweep_s=0.5
 )
 
 
