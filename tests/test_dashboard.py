@@ -412,9 +412,10 @@ def test_a_record_replayed(browser, processes, record):
     truth = record_rows(record)
     for T, faults, controller in ((2.1, "bus_off:t=2.0+0.3", "stale input"), (6.0, "none", "armed")):
         page.set("replay-time", T)
-        page.wait(lambda T=T: page.sim_time() == T, message=f"the page at {T} s")
+        # The status line and the plots are separate sources: wait for both (each update sends what changed).
+        at_t = lambda T=T: page.sim_time() == T and page.data("plant")["t"][-1:] == [pytest.approx(T)]  # noqa: E731
+        page.wait(at_t, message=f"the page, its status line and its plots, at {T} s")
         shown = page.data("plant")
-        assert shown["t"][-1] == pytest.approx(T), "the plots end at T"
         assert check_values(shown, truth) > 100
         robot = page.data("robot-side")
         assert robot["t"][0] == pytest.approx(T) and robot["alpha"][0] == pytest.approx(truth(T)["alpha"], abs=1e-12)

@@ -171,10 +171,10 @@ def markdown(study: Study) -> str:
         "|---|---|---|---|---|---|---|",
     ]
     for x in study.controllers:
-        top = x.influences[0] if x.influences else None
+        top = x.influences[0] if x.influences and x.influences[0].spread > 0 else None  # none moves it: no key
         lines.append(
             f"| {x.name} | {len(x.rows)} | {x.fall.k} | {x.errors} | {_pct(x.fall.p)} | "
-            f"[{_pct(x.fall.low)}, {_pct(x.fall.high)}] | {_spread(top) if top else '-'} |"
+            f"[{_pct(x.fall.low)}, {_pct(x.fall.high)}] | {_spread(top) if top else 'none'} |"
         )
     lines += [
         "",
