@@ -12,6 +12,7 @@ import os
 import re
 import signal
 import subprocess
+import sys
 import threading
 import time
 from collections.abc import Iterator
@@ -398,3 +399,28 @@ def test_rig_campaign_requirements_fail_with_the_interval_the_worst_cases_and_th
         assert Path(record).is_relative_to(records) and (Path(record) / "plant.csv").is_file(), record
     kept = records / "test_user.py_test_tilts_little" / "campaign0"
     assert (kept / "campaign.md").is_file() and (kept / "results.csv").is_file(), "the report beside the records"
+
+
+def test_the_campaign_bench_measures_each_figure_side_by_side(tmp_path: Path) -> None:
+    """`wiprig bench --campaign --quick --json`: every figure there and consistent with the others
+    (the ratios are of the times it reports); whether a target passes is the machine's business."""
+    p = subprocess.run(
+        [sys.executable, "-m", "rig.cli", "bench", "--campaign", "--quick", "--json"],
+        capture_output=True,
+        text=True,
+        timeout=900,
+        check=False,
+    )
+    assert p.returncode == 0, p.stderr[-3000:]
+    r = json.loads(p.stdout)
+    assert r["cases"] == r["plan"]["cases"] and r["spread"]["bare_s"]["runs"] == r["plan"]["repeats"]
+    assert r["bare_case_s"] > 0 and r["engine_case_s"] > 0 and r["one_worker_cases_per_s"] > 0
+    for key in ("overhead_in_process", "overhead_one_worker", "overhead_of_dask", "two_vs_one"):
+        s = r["spread"][key]
+        assert s["min"] <= r[key] <= s["max"], key
+    assert [t["name"] for t in r["targets"]] == [
+        "G3/G2 two workers vs one",
+        "G2/G1 - 1 Dask's part of it",
+        "G2/G0 - 1 engine overhead per case",
+    ]
+    assert all(isinstance(t["pass"], bool) for t in r["targets"])

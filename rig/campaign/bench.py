@@ -1,12 +1,12 @@
 """`wiprig bench --campaign`: how fast the campaign engine runs cases, side by side in one run.
 
 The same batch of cases (the default scenario by LQR, its body mass varied, no fault) is run,
-in each repeat, four ways, one after the other:
+in each repeat, four ways:
 
     G0 bare        run_scenario on each case's scenario in this process: the rig's own cost
     G1 engine      the engine's task (`run_case`: the run, compare's scoring, the row) in this
                    process, through the RunMap a cluster would use (`runner(0)`)
-    G2 1 worker    the batch on a LocalCluster of one worker (Dask's submit, transfer, collect)
+    G2 1 worker    the engine's task on a LocalCluster of one worker (Dask's submit, transfer, collect)
     G3 2 workers   the batch on a LocalCluster of two
 
 Both clusters are started once, before the first repeat, and warmed by one untimed batch each
@@ -14,9 +14,11 @@ Both clusters are started once, before the first repeat, and warmed by one untim
 clusters' start-up is reported apart, as it is paid once per campaign. Every figure is a ratio
 of times measured in the same repeat (the median of the repeats): the engine's overhead per case
 over a bare run (G1/G0 - 1: scoring the record and making the row; G2/G0 - 1: that and Dask's
-submit, transfer and collect, which G2/G1 - 1 isolates) and the speed-up of two workers over one
-(G2/G3). It lives here, not in rig.tools.bench, as it measures this package (tools sit below
-it); `rig.cli.bench` runs it for `--campaign`.
+submit, transfer and collect, which G2/G1 - 1 isolates), from each case run G0, G1 and G2 in turn
+(one case at a time on the worker: Dask's latency per case is counted, not hidden behind the
+next case as in a campaign), and the speed-up of two workers over one (the whole batch on each).
+It lives here, not in rig.tools.bench, as it measures this package (tools sit below it);
+`rig.cli.bench` runs it for `--campaign`.
 """
 
 from __future__ import annotations
@@ -87,10 +89,13 @@ def run_campaign_bench(plan: CampaignPlan, log: Callable[[str], None] = lambda m
     todo = batch(plan)
     runs: dict[str, list[float]] = {}
 
-    def timed(key: str, work: Callable[[], object]) -> float:
+    def clock(work: Callable[[], object]) -> float:
         started = time.perf_counter()
         work()
-        runs.setdefault(key, []).append(time.perf_counter() - started)
+        return time.perf_counter() - started
+
+    def timed(key: str, work: Callable[[], object]) -> float:
+        runs.setdefault(key, []).append(clock(work))
         return runs[key][-1]
 
     def failed(case: Case, why: str) -> dict[str, Any]:
@@ -113,13 +118,26 @@ def run_campaign_bench(plan: CampaignPlan, log: Callable[[str], None] = lambda m
                     f"repeat {i + 1}/{plan.repeats}: {len(todo)} cases of {plan.sim_s:g} s, G0 bare, G1 engine, "
                     f"G2 1 worker, G3 2 workers"
                 )
-                g0 = timed("bare_s", lambda: [bare(case, Path(d)) for case in todo])
-                g1 = timed("engine_s", lambda: list(here(task, todo, failed)))
+                # The overheads: each case three ways in turn, so that a change in the machine's load
+                # between two batches falls on all three ways alike and not on one of them; which way
+                # goes first rotates from case to case (the one after another run pays for its garbage).
+                ways = (
+                    lambda c: bare(c, Path(d)),
+                    lambda c: list(here(task, [c], failed)),
+                    lambda c: list(maps[1](task, [c], failed)),
+                )
+                each = [[0.0] * len(ways) for _ in todo]
+                for k, case in enumerate(todo):
+                    for w in ((k + j) % len(ways) for j in range(len(ways))):
+                        each[k][w] = clock(partial(ways[w], case))
+                g0, g1, g1_dask = (sum(way) for way in zip(*each, strict=True))
+                for key, value in (("bare_s", g0), ("engine_s", g1), ("engine_on_dask_s", g1_dask)):
+                    runs.setdefault(key, []).append(value)
                 g2 = timed("one_worker_s", lambda: list(maps[1](task, todo, failed)))
                 g3 = timed("two_workers_s", lambda: list(maps[2](task, todo, failed)))
                 runs.setdefault("overhead_in_process", []).append(g1 / g0 - 1)
-                runs.setdefault("overhead_one_worker", []).append(g2 / g0 - 1)
-                runs.setdefault("overhead_of_dask", []).append(g2 / g1 - 1)
+                runs.setdefault("overhead_one_worker", []).append(g1_dask / g0 - 1)
+                runs.setdefault("overhead_of_dask", []).append(g1_dask / g1 - 1)
                 runs.setdefault("two_vs_one", []).append(g2 / g3)
     med = {key: statistics.median(values) for key, values in runs.items()}
     out |= {

@@ -36,10 +36,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description=bench.__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("--quick", action="store_true", help="3 repeats and short runs (for tests)")
+    p.add_argument("--quick", action="store_true", help="2 repeats and short runs (for tests)")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
     p.add_argument("--check", action="store_true", help="exit 1 if a target is missed")
-    p.add_argument("--repeats", type=positive_int, help="repeats of A to E (default 5, --quick 3)")
+    p.add_argument("--repeats", type=positive_int, help="repeats of A to E (default 5, --quick 2)")
     p.add_argument("--scale-repeats", type=positive_int, help="repeats of each F run (default 1)")
     p.add_argument(
         "--campaign",
