@@ -26,8 +26,9 @@ import pytest
 REPO = Path(__file__).resolve().parent.parent
 GUEST_PATH = REPO / "tests" / "vcan" / "guest_path"
 # s from boot to the inner suite's end at the reference guest speed: about twice what it takes
-# on an idle 2-core CI machine (7-8 min); scripts/vcan-run multiplies it by the guest's measured
-# slowdown (a machine 4x slower gets 4x as long), at most SCALE_MAX times.
+# on a quiet 2-core machine (715 s at a measured slowdown of 1.19, 600 s at the reference speed:
+# the README's HIL file takes 7.5 min of it); scripts/vcan-run multiplies it by the guest's
+# measured slowdown (a machine 4x slower gets 4x as long), at most SCALE_MAX times.
 INNER_BUDGET_S = 1200
 SCALE_MAX = 8
 TIMED_OUT = 124  # scripts/vcan-run: the command ran past its time limit
