@@ -16,7 +16,12 @@ The modules, in the order the data flows through them:
     page.py      one browser tab: its layout and the tick that brings it up to date
     server.py    the Bokeh server that serves a page to each tab
 
-Only `rig.cli.dashboard` imports this package.
+And to look at a page from outside, as its reader does:
+
+    probe.py     a headless browser on a page, a `wiprig` process, the rig's plant samples
+    bench.py     `wiprig bench --dashboard`: how far behind a real-time rig the page is
+
+Only `rig.cli.dashboard` and `rig.cli.bench` import this package (and the tests, its probe).
 """
 
 from rig.errors import WiprigError

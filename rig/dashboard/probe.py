@@ -1,0 +1,200 @@
+"""A dashboard page as its reader sees it, and the rig it shows: what `wiprig bench --dashboard`
+measures with and tests/test_dashboard.py checks with.
+
+    with browser() as b:                          # Debian's chromium, headless, driven by Playwright
+        page = PageProbe(b, url)                  # a tab of its own
+        page.data("plant")["t"]                   # a data source's columns, as the browser has them
+    rig = WiprigProcess("run", "--mode", "realtime", ...)   # a `wiprig` child process, its output read as it comes
+    feed = PlantFeed(port, rig_id)                # the rig's plant samples, straight from Zenoh
+    measure_lag(page, feed, 5.0)                  # how far the page is behind the rig, ten times a second
+
+Playwright (a test dependency, `pip install 'wiprig[test]'`) is imported only when a browser is
+opened. The page's sources are read by name (`plant`, `status`, `event-log`, ...: rig.dashboard.page).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import zenoh
+
+from rig.errors import BenchError
+from rig.telemetry.config import TelemetryConfig, zenoh_config
+
+CHROMIUM = Path("/usr/bin/chromium")  # Debian's (scripts/install-system-deps): Playwright cannot download its own
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that nothing listens on now."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class WiprigProcess:
+    """A `wiprig ...` child process whose output is read line by line as it comes."""
+
+    def __init__(self, *args: str) -> None:
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "rig.cli", *args], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
+        )
+        self.lines: list[str] = []
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def _read(self) -> None:
+        for line in self.proc.stdout:
+            self.lines.append(line.rstrip("\n"))
+
+    def wait_for(self, start: str, timeout: float = 60.0) -> str:
+        """The first output line starting with `start`."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            found = [line for line in self.lines if line.startswith(start)]
+            if found:
+                return found[0]
+            if self.proc.poll() is not None:
+                raise BenchError(f"wiprig ended ({self.proc.returncode}): {self.lines}")
+            time.sleep(0.05)
+        raise BenchError(f"no line {start!r} from wiprig within {timeout} s: {self.lines}")
+
+    def finish(self, timeout: float = 120.0) -> int:
+        return self.proc.wait(timeout)
+
+    def stop(self) -> None:
+        """End it now (SIGTERM: a rig still running leaves a record nobody reads)."""
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            self.proc.wait(30)
+
+
+class PlantFeed:
+    """The rig's plant samples as this process receives them from Zenoh: (t, values) in order."""
+
+    def __init__(self, zenoh_port: int, rig_id: str) -> None:
+        self.session = zenoh.open(zenoh_config(TelemetryConfig(listen=[], connect=[f"tcp/127.0.0.1:{zenoh_port}"])))
+        self.plant: list[tuple[float, dict[str, Any]]] = []
+        self._received = math.nan  # the wall clock when the newest sample came
+        self._sub = self.session.declare_subscriber(f"wiprig/{rig_id}/plant", self._on_sample)
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        msg = json.loads(sample.payload.to_bytes())
+        self.plant.append((msg["t"], msg["values"]))
+        self._received = time.monotonic()
+
+    def latest(self) -> float | None:
+        return self.plant[-1][0] if self.plant else None
+
+    def sim_now(self) -> float | None:
+        """The rig's simulated time now, in a real-time run: the newest sample's, plus the wall
+        time since it came (samples come every 10 ms, readings are taken at any moment)."""
+        return self.plant[-1][0] + time.monotonic() - self._received if self.plant else None
+
+    def at(self, t: float) -> dict[str, Any]:
+        return next(v for ts, v in self.plant if abs(ts - t) < 1e-9)
+
+    def close(self) -> None:
+        self.session.close()
+
+
+@contextmanager
+def browser(chromium: Path = CHROMIUM) -> Iterator[Any]:
+    """A headless chromium driven by Playwright; a clear error when either is missing."""
+    if not chromium.exists():
+        raise BenchError(f"no {chromium}: scripts/install-system-deps installs Debian's chromium")
+    try:
+        from playwright.sync_api import sync_playwright
+    except ImportError as e:
+        raise BenchError("the browser probe needs Playwright: pip install 'wiprig[test]'") from e
+    with sync_playwright() as pw:
+        b = pw.chromium.launch(executable_path=str(chromium), headless=True)
+        try:
+            yield b
+        finally:
+            b.close()
+
+
+class PageProbe:
+    """A browser tab on the dashboard, reading the page's data sources as the browser has them."""
+
+    def __init__(self, browser: Any, url: str) -> None:
+        # a context of its own: a renderer process of its own, as a tab of another browser would have
+        self.page = browser.new_context(viewport={"width": 1500, "height": 1250}).new_page()
+        self.errors: list[str] = []
+        self.page.on("console", lambda m: self.errors.append(m.text) if m.type == "error" else None)
+        self.page.on("pageerror", lambda e: self.errors.append(str(e)))
+        self.page.goto(url)
+        self.page.wait_for_function("() => window.Bokeh && Bokeh.documents.length > 0", timeout=60_000)
+
+    def data(self, name: str) -> dict[str, list[Any]]:
+        """The columns of the page's source `name`."""
+        return self.page.evaluate(
+            """(name) => { const m = Bokeh.documents[0].get_model_by_name(name);
+                           return Object.fromEntries(Object.entries(m.data).map(([k, v]) => [k, Array.from(v)])) }""",
+            name,
+        )
+
+    def last_t(self) -> float | None:
+        """The time of the newest plant sample the page has (a quicker read than the whole source)."""
+        return self.page.evaluate(
+            "() => { const t = Bokeh.documents[0].get_model_by_name('plant').data.t; return t.length ? t[t.length - 1] : null }"
+        )
+
+    def x_range(self) -> tuple[float, float]:
+        """The plots' time axis [s]."""
+        return tuple(
+            self.page.evaluate(
+                "() => { const r = Bokeh.documents[0].get_model_by_name('plot-tilt').x_range; return [r.start, r.end] }"
+            )
+        )
+
+    def status(self) -> dict[str, str]:
+        s = self.data("status")
+        return dict(zip(s["label"], s["value"], strict=True))
+
+    def sim_time(self) -> float:
+        text = self.status().get("simulated time", "")
+        return float(text.removesuffix(" s")) if text else -1.0
+
+    def rigs(self) -> dict[str, str]:
+        r = self.data("rigs")
+        return dict(zip(r["rig"], r["state"], strict=True))
+
+    def set(self, name: str, value: Any) -> None:
+        """Set a widget's value as a person would (the change goes to the server)."""
+        self.page.evaluate("([name, v]) => { Bokeh.documents[0].get_model_by_name(name).value = v }", [name, value])
+
+    def wait(self, what: Callable[[], bool], timeout: float = 30.0, message: str = "") -> None:
+        deadline = time.monotonic() + timeout
+        while not what():
+            if time.monotonic() > deadline:
+                raise BenchError(message or "the page did not get there in time")
+            time.sleep(0.1)
+
+    def screenshot(self, path: Path) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self.page.screenshot(path=str(path), timeout=60_000)
+
+
+def measure_lag(page: PageProbe, feed: PlantFeed, seconds: float, realtime: bool = True) -> list[float]:
+    """How far the page is behind the rig, read ten times a second for `seconds` [simulated s]:
+    in real time the rig's time now (`PlantFeed.sim_now`, which is wall seconds) minus the
+    newest sample the page has; otherwise the newest sample this process received minus the
+    page's (divide by the real-time factor for wall seconds)."""
+    lags = []
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        rig_t, t = (feed.sim_now() if realtime else feed.latest()), page.last_t()
+        if rig_t is not None and t is not None:
+            lags.append(max(rig_t - t, 0.0))
+        time.sleep(0.1)
+    return lags
