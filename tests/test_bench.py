@@ -4,12 +4,10 @@ machine must not fail it."""
 
 from __future__ import annotations
 
-import json
 import math
-import subprocess
-import sys
 
 import pytest
+from bench_run import bench_json
 
 from rig.tools.bench import QUICK, SWEEP_RATES
 
@@ -20,15 +18,7 @@ RATES = ("bare_steps_per_s", "peer_rtf", "rig_rtf", "rig_vs_peer", "bus_floor_rt
 
 @pytest.fixture(scope="module")
 def bench(plant_fmu2) -> dict:
-    p = subprocess.run(
-        [sys.executable, "-m", "rig.cli", "bench", "--quick", "--json"],
-        capture_output=True,
-        text=True,
-        timeout=900,
-        check=False,
-    )
-    assert p.returncode == 0, p.stderr[-3000:]
-    return json.loads(p.stdout)
+    return bench_json()
 
 
 def positive(x: object) -> bool:

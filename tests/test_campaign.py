@@ -12,7 +12,6 @@ import os
 import re
 import signal
 import subprocess
-import sys
 import threading
 import time
 from collections.abc import Iterator
@@ -23,6 +22,7 @@ import psutil
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
+from bench_run import bench_json
 from readme_blocks import ROOT, blocks
 
 from rig.campaign import CampaignError, case_seed, cases, design_points, grid_levels, load_campaign, run_campaign
@@ -404,15 +404,7 @@ def test_rig_campaign_requirements_fail_with_the_interval_the_worst_cases_and_th
 def test_the_campaign_bench_measures_each_figure_side_by_side(tmp_path: Path) -> None:
     """`wiprig bench --campaign --quick --json`: every figure there and consistent with the others
     (the ratios are of the times it reports); whether a target passes is the machine's business."""
-    p = subprocess.run(
-        [sys.executable, "-m", "rig.cli", "bench", "--campaign", "--quick", "--json"],
-        capture_output=True,
-        text=True,
-        timeout=900,
-        check=False,
-    )
-    assert p.returncode == 0, p.stderr[-3000:]
-    r = json.loads(p.stdout)
+    r = bench_json("--campaign")
     assert r["cases"] == r["plan"]["cases"] and r["spread"]["bare_s"]["runs"] == r["plan"]["repeats"]
     assert r["bare_case_s"] > 0 and r["engine_case_s"] > 0 and r["one_worker_cases_per_s"] > 0
     for key in ("overhead_in_process", "overhead_one_worker", "overhead_of_dask", "two_vs_one"):

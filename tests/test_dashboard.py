@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from bench_run import bench_json
 
 from rig.dashboard.events import MARKED, kind
 from rig.dashboard.probe import CHROMIUM, PageProbe, PlantFeed, WiprigProcess, free_port, measure_lag
@@ -352,15 +353,7 @@ def test_the_dashboard_bench_reads_the_lag_in_a_real_browser(browser):
     """`wiprig bench --dashboard --quick --json`: a real-time rig, a dashboard and a headless
     chromium, the lag read ten times a second; its figures are consistent, the target is there
     (whether it passes is the machine's business), the browser said no error."""
-    p = subprocess.run(
-        [sys.executable, "-m", "rig.cli", "bench", "--dashboard", "--quick", "--json"],
-        capture_output=True,
-        text=True,
-        timeout=600,
-        check=False,
-    )
-    assert p.returncode == 0, p.stderr[-3000:]
-    r = json.loads(p.stdout)
+    r = bench_json("--dashboard")
     assert r["readings"] >= 10, r
     assert r["lag_median_s"] <= r["lag_p90_s"] <= r["lag_max_s"] and r["lag_median_s"] < LAG_BOUND, r
     assert r["floor_s"] == 0.05 and r["lag_over_floor"] == pytest.approx(r["lag_median_s"] / 0.05)

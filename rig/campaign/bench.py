@@ -42,7 +42,7 @@ from rig.campaign.results import result_row
 from rig.campaign.spec import CampaignSpec
 from rig.loop.run import run_scenario
 from rig.scenario import Scenario
-from rig.tools.bench import machine, spread
+from rig.tools.bench import machine, spread, target_lines
 from rig.tools.compare import on_own_bus
 
 
@@ -199,11 +199,5 @@ def campaign_table(r: dict[str, Any]) -> str:
             f"[{two['min']:.2f} .. {two['max']:.2f}]"
         ),
         f"  cluster start (once a campaign): {starts}",
-        "",
-        "  targets:",
     ]
-    lines += [
-        f"    {t['name']:<36} {t['value']:>8.3f}  {t['target']:<8} {'pass' if t['pass'] else 'FAIL'}"
-        for t in r["targets"]
-    ]
-    return "\n".join(lines)
+    return "\n".join(lines + target_lines(r["targets"]))

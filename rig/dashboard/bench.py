@@ -27,7 +27,7 @@ import numpy as np
 from rig.dashboard.page import TICK_MS
 from rig.dashboard.probe import PageProbe, PlantFeed, WiprigProcess, browser, free_port, measure_lag
 from rig.errors import BenchError
-from rig.tools.bench import machine
+from rig.tools.bench import machine, target_lines
 
 TARGET_S = 0.25  # the page within 250 ms of the rig (issue 16), the median of the readings
 
@@ -101,11 +101,5 @@ def dashboard_table(r: dict[str, Any]) -> str:
         f"  median {1000 * r['lag_median_s']:.0f} ms, p90 {1000 * r['lag_p90_s']:.0f} ms, max {1000 * r['lag_max_s']:.0f} ms",
         f"  floor (half the page's {TICK_MS} ms update period) {1000 * r['floor_s']:.0f} ms: median x{r['lag_over_floor']:.1f}",
         f"  load average at the end {r['load_average_end']}; browser console errors: {len(r['console_errors'])}",
-        "",
-        "  targets:",
     ]
-    lines += [
-        f"    {t['name']:<36} {t['value']:>8.3f}  {t['target']:<8} {'pass' if t['pass'] else 'FAIL'}"
-        for t in r["targets"]
-    ]
-    return "\n".join(lines)
+    return "\n".join(lines + target_lines(r["targets"]))

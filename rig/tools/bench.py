@@ -533,13 +533,20 @@ def table(r: dict[str, Any]) -> str:
             f"peak RSS {e['peak_rss_mb']:.1f} MB"
         )
     lines.append("  bus load worst: " + ", ".join(f"{k} Hz {v:.1f} %" for k, v in r["bus_load"].items()))
-    lines += ["", "  targets:"]
-    for t in r["targets"]:
-        verdict = {True: "pass", False: "FAIL", None: "skipped"}[t["pass"]]
-        value = "-" if t["value"] is None else f"{t['value']:.3f}"
-        lines.append(f"    {t['name']:<32} {value:>12}  {t['target']:<8} {verdict}")
+    lines += target_lines(r["targets"])
     lines += [f"  note: {n}" for n in r["notes"]]
     return "\n".join(lines)
+
+
+def target_lines(targets: list[dict[str, Any]]) -> list[str]:
+    """The targets part of a bench's table (this one's, the campaign's, the dashboard's): each
+    target's name, value, bound and verdict."""
+    lines = ["", "  targets:"]
+    for t in targets:
+        verdict = {True: "pass", False: "FAIL", None: "skipped"}[t["pass"]]
+        value = "-" if t["value"] is None else f"{t['value']:.3f}"
+        lines.append(f"    {t['name']:<36} {value:>8}  {t['target']:<8} {verdict}")
+    return lines
 
 
 def missed(r: dict[str, Any]) -> list[str]:
