@@ -21,7 +21,6 @@ from rig.record.report import (
     CONTROLLER_PANELS,
     PANEL_HEIGHT,
     distance,
-    references,
     report_panels,
 )
 from rig.scenario import Scenario, load_scenario
@@ -57,7 +56,7 @@ class Run:
         self.plant = read_csv(folder / "plant.csv", PLANT)
         self.law = read_csv(folder / "controller.csv")
         self.t = self.plant["time"]
-        ref = references(self.t, scenario)
+        ref = scenario.references_at(self.t)
         self.heading_error = np.remainder(self.plant["theta"] - ref[:, 2] + math.pi, 2 * math.pi) - math.pi
         self.position_error = distance(self.plant, scenario) - ref[:, 0]
 

@@ -119,7 +119,7 @@ class RigFeed(Feed):
         """The mode and scenario name from run_start, until the scenario itself is known."""
         details = msg.get("details") or {}
         s = self.setup
-        if s.reference_at is not None:
+        if s.references_at is not None:
             return s
         return RunSetup(
             scenario=str(details.get("scenario") or s.scenario),
@@ -187,7 +187,7 @@ class Directory:
             self.feeds[rig] = feed
         elif feed.state == "ended":
             feed.new_run()
-        elif feed.setup.reference_at is not None:  # already running, the scenario known: a new run's token
+        elif feed.setup.references_at is not None:  # already running, the scenario known: a new run's token
             return
         self._ask_scenario(rig)
 

@@ -36,7 +36,7 @@ class RunSetup:
     scenario: str = "?"
     controller: str = "?"
     mode: str = "?"
-    reference_at: Callable[[float], Any] | None = None  # t -> Reference(s, v, theta, omega)
+    references_at: Callable[[np.ndarray], np.ndarray] | None = None  # times -> rows (s, v, theta, omega)
     r_wheel: float = 0.5
     l_com: float = 1.0
     track: float = 1.0
@@ -55,14 +55,14 @@ class RunSetup:
                 "reference": doc.get("reference") or {},
                 "plant": {"theta_0": plant.get("theta_0", 0.0)},
             }
-            reference_at = Scenario.model_validate(minimal).signal_functions()[0]
+            references_at = Scenario.model_validate(minimal).references_at
         except (ValueError, ScenarioError):  # pydantic's ValidationError is a ValueError
-            reference_at = None
+            references_at = None
         return cls(
             scenario=str(doc.get("name") or "?"),
             controller=str((doc.get("controller") or {}).get("name") or "?"),
             mode=str((doc.get("rig") or {}).get("mode") or "?"),
-            reference_at=reference_at,
+            references_at=references_at,
             r_wheel=float(plant.get("r_wheel", cls.r_wheel)),
             l_com=float(plant.get("l_com", cls.l_com)),
             track=float(plant.get("track", cls.track)),
@@ -70,11 +70,11 @@ class RunSetup:
 
     def references(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(v_ref [m/s], theta_ref [rad]) at the times t; NaN when the scenario is not known."""
-        if self.reference_at is None:
+        if self.references_at is None:
             nan = np.full(len(t), math.nan)
             return nan, nan.copy()
-        refs = [self.reference_at(float(x)) for x in t]
-        return np.array([r.v for r in refs], dtype=float), np.array([r.theta for r in refs], dtype=float)
+        refs = self.references_at(t)
+        return refs[:, 1], refs[:, 2]
 
 
 def plant_view(cols: Mapping[str, np.ndarray], setup: RunSetup) -> dict[str, np.ndarray]:

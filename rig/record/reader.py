@@ -9,7 +9,6 @@
     record.controller                               controller.csv (a law's internals), or None
     record.events                                   events.jsonl, one dict per event
     record.frames                                   the bus log's data frames, decoded
-    record.messages(["Axis8_Heartbeat"])            only these messages' frames (quicker)
     record.drives_never_armed()                     drives that never armed (summary.json's counts)
 
 A record is readable however its run ended (rig.record.writer says how it is written): a
@@ -129,31 +128,13 @@ class RunReader:
         DBC files (a value-table signal as its number, not its label). Error and remote frames
         carry no signals, and a frame no message describes or a malformed one is left out: the
         summary's bus figures count those."""
-        return self._decode(None)
-
-    def messages(self, names: Sequence[str]) -> dict[str, Stream]:
-        """`frames` for the DBC messages `names` only (every name is a key): the others are
-        skipped before decoding, which is most of the time a whole log takes."""
-        db = rig_database()
-        return {name: [] for name in names} | self._decode({db.message(name).frame_id for name in names})
-
-    def drives_never_armed(self) -> list[str]:
-        """The sides ("left", "right") whose drive never armed (entered closed-loop control, the
-        only state in which it applies torque), by the drives' own counts in summary.json. A
-        controller that never arms the drives leaves a robot that may well stay up (an upright
-        pendulum with no torque), which is not a controller that balanced it."""
-        drives = self.summary.get("drives") or {}
-        return [SIDE_NAMES[side] for side, drive in drives.items() if not drive["counters"].get("arms")]
-
-    def _decode(self, ids: set[int] | None) -> dict[str, Stream]:
-        """The bus log's data frames with these IDs (all when None), decoded, by message name."""
         db = rig_database()
         out: dict[str, Stream] = {}
         log = next(self.folder.glob("bus.*"), None)
         if log is None:
             raise FileNotFoundError(f"no bus log (bus.blf, .asc or .mf4) in {self.folder}")
         for msg in can.LogReader(str(log)):
-            if msg.is_error_frame or msg.is_remote_frame or (ids is not None and msg.arbitration_id not in ids):
+            if msg.is_error_frame or msg.is_remote_frame:
                 continue
             try:
                 m = db.message_by_id(msg.arbitration_id)
@@ -162,3 +143,11 @@ class RunReader:
                 continue
             out.setdefault(m.name, []).append((msg.timestamp, values))
         return out
+
+    def drives_never_armed(self) -> list[str]:
+        """The sides ("left", "right") whose drive never armed (entered closed-loop control, the
+        only state in which it applies torque), by the drives' own counts in summary.json. A
+        controller that never arms the drives leaves a robot that may well stay up (an upright
+        pendulum with no torque), which is not a controller that balanced it."""
+        drives = self.summary.get("drives") or {}
+        return [SIDE_NAMES[side] for side, drive in drives.items() if not drive["counters"].get("arms")]

@@ -142,20 +142,15 @@ def distance(plant: Mapping[str, np.ndarray], scenario: Scenario) -> np.ndarray:
     return 0.5 * r * (plant["phi_L"] + plant["phi_R"]) + r * plant["alpha"]
 
 
-def references(t: np.ndarray, scenario: Scenario) -> np.ndarray:
-    """Rows (s_ref, v_ref, theta_ref, omega_ref) at the times t."""
-    return scenario.references_at(t)
-
-
 def _rate(t: np.ndarray, y: np.ndarray) -> np.ndarray:
     """Backward-difference rate, the first sample's set to 0 (no step before the run)."""
     return np.concatenate([[0.0], np.diff(y) / np.diff(t)]) if len(t) > 1 else np.zeros_like(y)
 
 
 def _refs(p: dict[str, np.ndarray], s: Scenario) -> np.ndarray:
-    """references() at p's times, computed once per block."""
+    """The references at p's times (s.references_at), computed once per block."""
     if "_references" not in p:
-        p["_references"] = references(p["time"], s)
+        p["_references"] = s.references_at(p["time"])
     return p["_references"]
 
 
@@ -388,7 +383,7 @@ def _draw_common(axes: Mapping[str, Axes], plant: Reduced, scenario: Scenario, m
 
     te = plot(axes["tilt"], "alpha", DEG)
     axes["tilt"].set_ylabel("tilt [deg]")
-    reference = references(te, scenario)
+    reference = scenario.references_at(te)
     plot(axes["heading"], "theta", DEG)
     axes["heading"].plot(te, np.degrees(reference[:, 2]), "--", linewidth=0.8, label="reference")
     axes["heading"].set_ylabel("heading [deg]")

@@ -38,7 +38,7 @@ from matplotlib.figure import Figure
 from controllers.laws import LAWS
 from rig.loop.run import SETTLING_TIME, run_scenario
 from rig.record.reader import RunReader
-from rig.record.report import distance, references
+from rig.record.report import distance
 from rig.scenario import Scenario, load_scenario
 
 SCENARIOS = ("default", "li-zhang-2010", "dao-2019")
@@ -114,7 +114,7 @@ def score_record(folder: Path) -> dict[str, float | None]:
     if len(t) < 2:
         return {}
     dt = np.diff(t, prepend=t[0])  # each sample over the time since the previous one, as rig.metrics
-    ref = references(t, scenario)
+    ref = scenario.references_at(t)
     late = t >= SETTLING_TIME
 
     def rms(x: np.ndarray, mask: np.ndarray | None = None) -> float | None:
