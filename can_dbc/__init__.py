@@ -14,3 +14,6 @@ from pathlib import Path
 
 DBC_DIR = Path(__file__).resolve().parent
 """The folder of the rig's DBC files (and `protected/`), in a checkout and in an installed wheel alike."""
+
+CIA402_EDS = DBC_DIR / "wiprig_cia402.eds"
+"""The CiA 402 drive's electronic data sheet: the rig's emulated drive and a controller's master read the same file."""

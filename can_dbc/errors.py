@@ -24,3 +24,8 @@ class DatabaseError(WiprigError):
 
 class BusOpenError(WiprigError):
     """The bus could not be opened; the message says which interface and channel, and why."""
+
+
+class FrameError(WiprigError, ValueError):
+    """A payload that does not have the layout its protocol defines (a wrong length), or values
+    that protocol cannot carry; the message names the frame and the field."""

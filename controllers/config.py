@@ -16,6 +16,7 @@ from typing import Any
 
 import can
 
+from controllers.drives import torque_limit
 from controllers.laws import ControllerError, make_law
 from controllers.node import ControllerNode
 from controllers.reference import ReferenceProfile
@@ -30,6 +31,8 @@ class NodeConfig:
     torque_limit: float
     reference: ReferenceProfile
     params: Mapping[str, Any] = field(default_factory=dict)
+    drives: Mapping[str, Any] = field(default_factory=lambda: {"profile": "odrive"})
+    """The resolved `[drives]` table: its profile picks the node's drive adapter."""
     stop_sending_at: float | None = None
     lockstep_timeout: float | None = None
     """Set when the rig runs in lockstep: its wall-clock wait for this node [s]. A node in its own
@@ -48,11 +51,12 @@ class NodeConfig:
                 plant=dict(plant),
                 rate_hz=controller["rate_hz"],
                 imu_rate_hz=doc["imu"]["rate_hz"],
-                torque_limit=drives["current_limit"] * drives["torque_constant"],
+                torque_limit=torque_limit(drives),
                 reference=ReferenceProfile.from_table(ref, plant["theta_0"]),
                 params=dict(controller.get("params", {})),
                 stop_sending_at=controller.get("stop_sending_at"),
                 lockstep_timeout=doc["rig"]["lockstep_timeout"] if doc["rig"]["mode"] == "lockstep" else None,
+                drives=dict(drives),
             )
         except KeyError as e:
             raise ControllerError(f"scenario document has no field {e.args[0]!r}: give a resolved scenario") from None
@@ -72,4 +76,5 @@ def build_node(config: NodeConfig, bus: can.BusABC, telemetry: Any = None) -> Co
         torque_limit=config.torque_limit,
         stop_sending_at=config.stop_sending_at,
         telemetry=telemetry,
+        drives=config.drives,
     )

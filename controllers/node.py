@@ -1,10 +1,10 @@
 """The CAN node runtime: what turns a plain control law into a controller on the bus.
 
-It arms the two drives the way one arms real ODrives, assembles IMU samples
-from the frames sharing a GroupCounter, keeps the latest encoder estimates,
-and on every complete IMU sample runs the law and sends two Set_Input_Torque
-frames. Without a fresh IMU sample for `stale_periods` sample periods it goes
-to a safe state (zero torque, then IDLE). The same code runs in the rig's
+It arms the two drives the way one arms the real ones, through the adapter of their profile
+(controllers.drives: ODrive CANSimple, MIT mode, CiA 402), assembles IMU samples from the frames
+sharing a GroupCounter, keeps the latest encoder estimates, and on every complete IMU sample
+runs the law and sends the two wheel torques. Without a fresh IMU sample for `stale_periods`
+sample periods it goes to a safe state (zero torque, then the drives stopped). The same code runs in the rig's
 process on the virtual bus (`service`, called by the lockstep master) and in
 its own process on vcan or a real adapter (`run`).
 """
@@ -15,18 +15,19 @@ import math
 import threading
 import time
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import can
 
 from can_dbc.codec import Frame, RigDatabase, rig_database
-from controllers.estimator import ImuSample, StateEstimator, WheelEncoder
+from controllers.drives import NodeLink, make_adapter
+from controllers.drives.base import SIDES
+from controllers.estimator import ImuSample, StateEstimator
 from controllers.laws import ControlLaw
 from controllers.reference import Reference
 
-AXES = rig_database().drive_nodes()  # {"left": 8, "right": 9}, from the DBC
-REARM_INTERVAL = 0.1  # s between re-arm attempts of a drive that dropped out
+ODRIVE = {"profile": "odrive"}  # the drives a node speaks to unless told (their nodes are in the DBC)
 INTERNALS_PERIOD = 0.02  # s of sample time between published controller internals
 
 
@@ -47,8 +48,10 @@ class ControllerNode:
         stop_sending_at: float | None = None,
         telemetry: Any = None,
         db: RigDatabase | None = None,
+        drives: Mapping[str, Any] = ODRIVE,
     ) -> None:
-        """`telemetry` (rig.telemetry.publisher.Telemetry or NullTelemetry) receives the law's internals."""
+        """`telemetry` (rig.telemetry.publisher.Telemetry or NullTelemetry) receives the law's internals;
+        `drives` is the resolved `[drives]` table, whose profile picks the drive adapter."""
         self.law = law
         self.bus = bus
         self.reference = reference
@@ -59,8 +62,6 @@ class ControllerNode:
         self.torque_limit = torque_limit
         self.db = db or rig_database()
         self.estimator = StateEstimator(r_wheel)
-        self.encoders = {side: WheelEncoder() for side in AXES}
-        self.axis_state = {side: 0 for side in AXES}
         self.events: list[tuple[float, str, dict]] = []
         self.counters: Counter[str] = Counter()
         self.sending = True
@@ -70,13 +71,11 @@ class ControllerNode:
         self.safe = False
         self._sample = ImuSample()
         self._last_sample_at: float | None = None
-        self._last_rearm = {side: -math.inf for side in AXES}
-        self._closed_loop = self.db.choice("Axis8_Heartbeat", "Axis_State", "CLOSED_LOOP_CONTROL")
-        self._idle = self.db.choice("Axis8_Heartbeat", "Axis_State", "IDLE")
+        link = NodeLink(self._send, self.events, self.counters, lambda: not self.safe and self.sending)
+        self.drives = make_adapter(drives, link, self.db)
+        self.encoders = self.drives.encoders
+        self._drive_ids = self.drives.frame_ids
         self._handlers: dict[int, Callable[[dict, float], None]] = {}
-        for side, node in AXES.items():
-            self._handlers[self._id(node, "Get_Encoder_Estimates")] = self._encoder_handler(side)
-            self._handlers[self._id(node, "Heartbeat")] = self._heartbeat_handler(side)
         for name, handler in (
             ("SampleTime", self._on_sample_time),
             ("GroupCounter", self._on_group_counter),
@@ -89,32 +88,17 @@ class ControllerNode:
 
     def filters(self) -> list[dict]:
         """python-can filters for the frames this node reads (kernel filters on SocketCAN)."""
-        return [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in sorted(self._handlers)]
+        ids = self._handlers.keys() | self._drive_ids
+        return [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in sorted(ids)]
 
     # -- arming ---------------------------------------------------------------------------------
 
     def start(self, now: float) -> None:
-        """Arm both drives: clear errors, torque mode with passthrough, zero torque, closed loop."""
-        for side in AXES:
-            self._arm(side, now)
+        """Arm both drives, as their profile does (ODrive: clear errors, torque mode with
+        passthrough, zero torque, closed loop)."""
+        for side in SIDES:
+            self.drives.arm(side, now)
         self._last_sample_at = now
-
-    def _arm(self, side: str, now: float) -> None:
-        node = AXES[side]
-        mode = f"Axis{node}_Set_Controller_Mode"
-        self._send(node, "Clear_Errors", {"Identify": 0})
-        self._send(
-            node,
-            "Set_Controller_Mode",
-            {
-                "Control_Mode": self.db.choice(mode, "Control_Mode", "TORQUE_CONTROL"),
-                "Input_Mode": self.db.choice(mode, "Input_Mode", "PASSTHROUGH"),
-            },
-        )
-        self._send(node, "Set_Input_Torque", {"Input_Torque": 0.0})
-        self._send(node, "Set_Axis_State", {"Axis_Requested_State": self._closed_loop})
-        self._last_rearm[side] = now
-        self.events.append((now, "arm", {"axis": node}))
 
     # -- frames in ------------------------------------------------------------------------------
 
@@ -122,6 +106,9 @@ class ControllerNode:
         """Take one frame; frames that are not ours, or malformed, are counted and dropped."""
         if msg.is_error_frame or msg.is_remote_frame:
             self.counters["error_frames" if msg.is_error_frame else "remote_frames"] += 1
+            return
+        if msg.arbitration_id in self._drive_ids:
+            self.drives.handle(msg, now)
             return
         handler = self._handlers.get(msg.arbitration_id)
         if handler is None:
@@ -167,9 +154,7 @@ class ControllerNode:
         if now - self._last_sample_at > self.stale_timeout:
             self.safe = True
             self.events.append((now, "stale_input", {"last_sample_age": now - self._last_sample_at}))
-            for node in AXES.values():
-                self._send(node, "Set_Input_Torque", {"Input_Torque": 0.0})
-                self._send(node, "Set_Axis_State", {"Axis_Requested_State": self._idle})
+            self.drives.safe()
 
     def _on_sample_time(self, v: dict, now: float) -> None:
         if self._sample.sample_time is not None and not self._sample.complete:
@@ -193,23 +178,6 @@ class ControllerNode:
         else:
             self.counters["incomplete_imu_samples"] += 1
 
-    def _encoder_handler(self, side: str) -> Callable[[dict, float], None]:
-        def on_encoder(v: dict, now: float) -> None:
-            enc = self.encoders[side]
-            enc.position, enc.velocity = v["Pos_Estimate"], v["Vel_Estimate"]
-
-        return on_encoder
-
-    def _heartbeat_handler(self, side: str) -> Callable[[dict, float], None]:
-        def on_heartbeat(v: dict, now: float) -> None:
-            self.axis_state[side] = int(v["Axis_State"])
-            dropped = self.axis_state[side] != self._closed_loop
-            if dropped and not self.safe and self.sending and now - self._last_rearm[side] >= REARM_INTERVAL:
-                self.events.append((now, "rearm", {"axis": AXES[side], "axis_error": int(v["Axis_Error"])}))
-                self._arm(side, now)
-
-        return on_heartbeat
-
     # -- control --------------------------------------------------------------------------------
 
     def _control(self, sample: ImuSample, now: float) -> None:
@@ -219,8 +187,8 @@ class ControllerNode:
         if self.safe:  # input is back after a stale period: arm again
             self.safe = False
             self.events.append((now, "input_resumed", {}))
-            for side in AXES:
-                self._arm(side, now)
+            for side in SIDES:
+                self.drives.arm(side, now)
         self._last_sample_at = now
         self._samples += 1
         if (self._samples - 1) % self.every:
@@ -229,8 +197,9 @@ class ControllerNode:
         tau = self.law.control(x, self.reference(sample.sample_time))
         lim = self.torque_limit
         tau_L, tau_R = (min(max(float(t), -lim), lim) for t in tau)
-        self._send(AXES["left"], "Set_Input_Torque", {"Input_Torque": tau_L})
-        self._send(AXES["right"], "Set_Input_Torque", {"Input_Torque": tau_R})
+        self.drives.torque("left", tau_L)
+        self.drives.torque("right", tau_R)
+        self.drives.commanded(now)
         if self.telemetry is not None and sample.sample_time >= self._next_internals:
             self._next_internals = sample.sample_time + INTERNALS_PERIOD
             internals = getattr(self.law, "internals", dict)()
@@ -238,14 +207,10 @@ class ControllerNode:
 
     # -- frames out -----------------------------------------------------------------------------
 
-    def _id(self, node: int, command: str) -> int:
-        return self.db.message(f"Axis{node}_{command}").frame_id
-
-    def _send(self, node: int, command: str, values: dict) -> None:
+    def _send(self, frame_id: int, data: bytes) -> None:
         if not self.sending:
             return
-        codec = self.db.codec(f"Axis{node}_{command}")
-        msg = Frame.of(0.0, codec.frame_id, codec.encode(values))
+        msg = Frame.of(0.0, frame_id, data)
         try:
             self.bus.send(msg)
         except can.CanError as e:

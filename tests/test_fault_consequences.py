@@ -204,9 +204,10 @@ class MarkerReader(can.BLFReader):
 
 @pytest.mark.xdist_group("zenoh")  # a real-time Zenoh subscriber process: with the other Zenoh tests
 def test_every_standard_fault_is_in_summary_events_telemetry_and_the_bus_log(tmp_path, plant_fmu2):
-    """All 27 standard faults in one 6 s LQR run (they start at 3 s; whether the robot stays up
-    does not matter here), telemetry on a loopback peer seen by a plain Zenoh subscriber."""
-    faults = fault_set()
+    """All 27 standard faults of ODrive drives in one 6 s LQR run (they start at 3 s; whether the
+    robot stays up does not matter here), telemetry on a loopback peer seen by a plain Zenoh subscriber."""
+    faults = fault_set(profile="odrive")
+    assert len(faults) == 27
     doc = load_scenario("default", ["rig.duration=6"]).model_dump()
     doc["fault"] = [f.model_dump() for f in faults]
     s = Scenario.model_validate(doc)

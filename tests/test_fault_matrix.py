@@ -13,6 +13,7 @@ from rig.cli import main
 from rig.cli.fault_matrix import register
 from rig.faults import FaultError, format_fault, parse_fault
 from rig.faults.base import KINDS
+from rig.scenario import load_scenario, scenario_to_toml
 from rig.tools.fault_matrix import (
     BASELINE,
     fault_matrix,
@@ -137,3 +138,16 @@ def test_on_dask_the_matrix_is_the_same(tmp_path: Path, plant_fmu2: Path) -> Non
         == 0
     )
     assert "estop:t=1.0" in (tmp_path / "cli" / "fault-matrix.md").read_text()
+
+
+@pytest.mark.parametrize("profile", ["odrive", "cia402"])
+def test_the_standard_set_runs_the_kinds_of_the_scenarios_drive_profile(
+    tmp_path: Path, plant_fmu2: Path, profile: str
+) -> None:
+    scenario = tmp_path / "s.toml"
+    scenario.write_text(scenario_to_toml(load_scenario("default", [f"drives.profile={profile}"])))
+    matrix = fault_matrix(scenario, controllers=["lqr"], out=tmp_path / "m", duration=3.2)
+    kinds = {parse_fault(label).kind for label in matrix.faults}
+    made_for = {kind: cls.DRIVE_PROFILES for kind, cls in KINDS.items()}
+    assert kinds == {kind for kind, profiles in made_for.items() if profiles is None or profile in profiles}
+    assert all(not score.fell for score in matrix.baselines.values())

@@ -67,12 +67,12 @@ class Loop:
     tx, due; the controller node serves the bus; its frames come back through rx."""
 
     def __init__(self, faults, seed: int = 0, alpha=lambda t: 0.0, **drive) -> None:
-        self.inj = FaultInjector(faults, seed=seed)
         channel = f"faults-{uuid.uuid4()}"
         self.rig_bus = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
         self.ctl_bus = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
         kw = {"watchdog_timeout": 0.05, "torque_constant": 0.5, "current_limit": 10.0} | drive
         self.drives = {"L": ODriveAxis("ODrive_L", **kw), "R": ODriveAxis("ODrive_R", **kw)}
+        self.inj = FaultInjector(faults, seed=seed, drives=self.drives)
         self.imu = XsensMTi()
         self.node = ControllerNode(Steady(), self.ctl_bus, r_wheel=0.5, imu_period=0.005)
         self.alpha = alpha
@@ -572,6 +572,9 @@ EXAMPLES = [
     "encoder_noise:pos_std=0.001:vel_std=0.01",
     "under_voltage:L:voltage=6.5:trip_level=7.0:t=2-3",
     "silent:R:t=1-2",
+    "nmt_stop:L:t=3",
+    "drive_error:R:code=0x3210:t=2",
+    "sync_lost:t=4-4.1",
     "imu_bias:gyro_y:value=0.02",
     "imu_drift:alpha:rate=-0.001:t=5",
     "imu_noise:acc_z:std=0.2:t=1-2",

@@ -9,14 +9,21 @@ from pathlib import Path
 from rig.cli.campaign import add_cluster_arguments, run_map
 from rig.cli.options import add_controllers_argument, positive_float
 from rig.faults import parse_fault
-from rig.tools.fault_matrix import DURATION, STANDARD_FAULTS, fault_matrix, fault_set
+from rig.tools.fault_matrix import DURATION, STANDARD_FAULTS, fault_matrix
 
 
 def _run(args: argparse.Namespace) -> int:
-    faults = [parse_fault(text) for text in args.fault] if args.fault else fault_set(args.fault_set)
+    faults = [parse_fault(text) for text in args.fault] if args.fault else None  # None: the set's, for the profile
     with run_map(args) as runs:
         fault_matrix(
-            args.scenario, args.controllers, faults, args.out, args.duration, progress=not args.quiet, run_map=runs
+            args.scenario,
+            args.controllers,
+            faults,
+            args.out,
+            args.duration,
+            progress=not args.quiet,
+            run_map=runs,
+            fault_file=args.fault_set,
         )
     print((args.out / "fault-matrix.md").read_text())
     print(f"table: {args.out / 'fault-matrix.md'}, records: {args.out / 'runs'}")
@@ -32,7 +39,8 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
         type=Path,
         default=STANDARD_FAULTS,
         metavar="FILE",
-        help="TOML file of [[fault]] tables (default: the standard set, one fault of each kind)",
+        help="TOML file of [[fault]] tables (default: the standard set, one fault of each kind; those made for "
+        "another drive profile than the scenario's are left out)",
     )
     m.add_argument(
         "--fault",

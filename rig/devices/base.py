@@ -38,8 +38,8 @@ class Drive(Device, Protocol):
 
     events: list[tuple[float, str, dict[str, Any]]]  # (time, name, details), for the run's record
     counters: Counter[str]  # what it handled and refused, for the run's summary ("watchdog": trips, "arms", "disarms")
-    state: int  # Axis_State (DBC value)
-    active_errors: int  # Axis_Error bits (DBC values)
+    state: int  # its profile's state number (ODrive: Axis_State, a DBC value; MIT: rest 0, motor mode 1)
+    active_errors: int  # error bits latched (ODrive: Axis_Error, DBC values; MIT: the rig's own, see mit.py)
     watchdog_timeout: float | None  # [s]; None or 0: no watchdog
     current_limit: float  # [A]
     bus_voltage: float  # [V] of its DC bus
@@ -54,13 +54,19 @@ class Drive(Device, Protocol):
         """What it gives the plant: the torque on its wheel now [N.m], positive forward."""
         ...
 
+    @property
+    def command_ids(self) -> frozenset[int]:
+        """The IDs of the frames that carry the controller's torque command: in lockstep the rig
+        waits for one of each drive's after every IMU sample."""
+        ...
+
     def update(self, t: float, phi: float, phi_dot: float) -> list[can.Message]:
         """Advance to t with its wheel's angle [rad] and rate [rad/s] relative to the body;
         return the cyclic frames due since the last call."""
         ...
 
     def frame_id(self, command: str) -> int:
-        """The ID of its frame `command` (a CANSimple command name, e.g. "Estop")."""
+        """The ID of its frame `command`, by its profile's name (ODrive: a CANSimple command, e.g. "Estop")."""
         ...
 
     def axis_error(self, name: str) -> int:

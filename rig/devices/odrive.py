@@ -204,6 +204,10 @@ class ODriveAxis(Drive):
         """Its commands, and its own frames (answered when polled)."""
         return frozenset(self._rx_ids.keys() | self._tx_ids.keys())
 
+    @property
+    def command_ids(self) -> frozenset[int]:
+        return frozenset({self.frame_id("Set_Input_Torque")})
+
     def frame_id(self, command: str) -> int:
         return self._codecs[command].frame_id
 

@@ -46,6 +46,7 @@ class BaseFault(BaseModel):
     TARGET: ClassVar[str | None] = None  # the field the CLI's positional second part sets
     WITHOUT_END: ClassVar[Literal["forever", "instant", "required"]] = "forever"
     INSTANT_ONLY: ClassVar[bool] = False
+    DRIVE_PROFILES: ClassVar[tuple[str, ...] | None] = None  # the drive profiles it works with; None: any
 
     kind: str  # each kind narrows it to its Literal name: the union's tag
     t_start: NonNegativeFloat = 0.0  # [s]
@@ -87,8 +88,8 @@ class BaseFault(BaseModel):
 
     # -- every fault: where its events come from, what it needs of the rig, its window's edges --
 
-    def sources(self) -> tuple[str, ...]:
-        """The event sources it acts on: bus, a drive's DBC node, MTi or plant."""
+    def sources(self, run: Run) -> tuple[str, ...]:
+        """The event sources it acts on: bus, a drive's node (ODrive_L, MIT_R, ...), MTi or plant."""
         return ("bus",)
 
     def prepare(self, slot: Slot, run: Run) -> None:
@@ -181,6 +182,7 @@ class Run(Protocol):
     """What a fault's behaviour may use of its run (the FaultInjector is one)."""
 
     db: RigDatabase
+    drives: Mapping[str, Drive]  # the run's wheel drives by side ("L", "R"), of any profile
     plant: Mapping[str, float | bool]  # the scenario's plant parameters, the FMU's defaults for the others
     bitrate: float  # [bit/s]
     bus: Bus

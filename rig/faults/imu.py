@@ -25,7 +25,7 @@ _COUNTERS = ("SampleTime", "GroupCounter")  # the frames that keep counting unde
 class ImuFault(BaseFault):
     """Acts on the IMU."""
 
-    def sources(self) -> tuple[str, ...]:
+    def sources(self, run: Run) -> tuple[str, ...]:
         return (NODE,)
 
 

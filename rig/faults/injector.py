@@ -31,7 +31,8 @@ class FaultInjector:
     """The faults of one run, applied where the master calls them (see each hook).
 
     `plant`: the scenario's plant parameters (the FMU's defaults for those not given), for the
-    ice patch's baseline and the slope's and payload's weights; `bitrate`: for bus times.
+    ice patch's baseline and the slope's and payload's weights; `bitrate`: for bus times;
+    `drives`: the run's drives by side, which the drive faults name and act on.
     """
 
     def __init__(
@@ -41,8 +42,10 @@ class FaultInjector:
         db: RigDatabase | None = None,
         plant: Mapping[str, float | bool] | None = None,
         bitrate: float = 1_000_000.0,
+        drives: Mapping[str, Drive] | None = None,
     ) -> None:
         self.db = db or rig_database()
+        self.drives = dict(drives or {})
         self.bitrate = bitrate
         defaults = {v.name: v.start for v in load_model_info(variables_path()).variables if v.kind == "parameter"}
         self.plant = {**defaults, **(plant or {})}
@@ -71,8 +74,8 @@ class FaultInjector:
     def _slot(self, index: int, fault: BaseFault, seed: int) -> Slot:
         label = format_fault(fault)
         rng = np.random.default_rng([seed, index])
-        slot = Slot(index, fault, label, fault.sources(), rng, fault.t_start, fault.end)
         try:
+            slot = Slot(index, fault, label, fault.sources(self), rng, fault.t_start, fault.end)
             fault.prepare(slot, self)
         except ValueError as e:
             raise FaultError(f"fault {index} ({label}): {e}") from None

@@ -11,13 +11,13 @@ from typing import Annotated, ClassVar, Literal
 
 from pydantic import Field, NonNegativeFloat, PositiveFloat, model_validator
 
-from rig.faults.base import BaseFault
+from rig.faults.base import BaseFault, Run
 
 
 class PlantFault(BaseFault):
     """Acts on the plant."""
 
-    def sources(self) -> tuple[str, ...]:
+    def sources(self, run: Run) -> tuple[str, ...]:
         return ("plant",)
 
 

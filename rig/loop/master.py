@@ -44,7 +44,7 @@ from tqdm import tqdm
 from can_dbc.codec import rig_database
 from controllers.node import ControllerNode
 from rig.devices.base import Device, Drive, Imu
-from rig.devices.odrive import DRIVE_NODES, ODriveAxis
+from rig.devices.profiles import build_drives
 from rig.devices.xsens import CHANNELS, XsensMTi
 from rig.faults import FaultInjector
 from rig.plant.fmu import INPUTS, Plant
@@ -129,29 +129,7 @@ class Master:
         self._recorded: Counter[str] = Counter()  # how many entries of each event list are in the record
         self.plant = Plant()
         self.plant.setup(scenario.plant.model_dump())
-        d = scenario.drives
-        periods = {
-            "Get_Encoder_Estimates": d.feedback.encoder,
-            "Get_Torques": d.feedback.torques,
-            "Get_Iq": d.feedback.iq,
-            "Heartbeat": d.feedback.heartbeat,
-            "Get_Error": d.feedback.error,
-            "Get_Bus_Voltage_Current": d.feedback.bus_voltage,
-        }
-        self.drives: dict[str, Drive] = {}  # by side, "L" then "R"
-        for side, phase in (("L", d.phase_L), ("R", d.phase_R)):
-            self.drives[side] = ODriveAxis(
-                DRIVE_NODES[side],
-                db=self.db,
-                torque_constant=d.torque_constant,
-                current_limit=d.current_limit,
-                current_time_constant=d.current_time_constant,
-                watchdog_timeout=d.watchdog_timeout,
-                bus_voltage=d.bus_voltage,
-                counts_per_rev=d.encoder_cpr,
-                periods=periods,
-                phase=phase,
-            )
+        self.drives: dict[str, Drive] = build_drives(scenario.drives.model_dump(), self.db)  # by side, "L" then "R"
         imu = scenario.imu
         self.imu: Imu = XsensMTi(
             db=self.db,
@@ -161,16 +139,20 @@ class Master:
             noise_std=_imu_channels(imu.noise_std.gyro, imu.noise_std.acc, math.degrees(imu.noise_std.euler)),
             bias=_imu_bias(imu.bias.gyro, imu.bias.acc),
         )
-        self._rx: dict[int, Device] = {  # frame ID -> the device that receives it
-            frame_id: device for device in (*self.drives.values(), self.imu) for frame_id in device.rx_ids
-        }
-        self._torque_ids = {drive.frame_id("Set_Input_Torque") for drive in self.drives.values()}
+        self._rx: dict[
+            int, list[Device]
+        ] = {}  # frame ID -> the devices that receive it (CANopen's NMT, SYNC: both drives)
+        for device in (*self.drives.values(), self.imu):
+            for frame_id in device.rx_ids:
+                self._rx.setdefault(frame_id, []).append(device)
+        self._torque_ids = {i for drive in self.drives.values() for i in drive.command_ids}
         self.faults = FaultInjector(
             scenario.fault,
             seed=scenario.fault_seed,
             db=self.db,
             plant=scenario.plant.model_dump(),
             bitrate=scenario.bus.bitrate,
+            drives=self.drives,
         )
         self._imu_ids = {m.frame_id for m in self.db.messages if self.imu.node in m.senders}
         self._pending: list[tuple[float, int, can.Message]] = []  # heap: (delivery time, arrival, frame)
@@ -381,13 +363,14 @@ class Master:
     def _deliver(self, t: float) -> None:
         while self._pending and self._pending[0][0] <= t + 1e-12:
             t_rx, _, msg = heapq.heappop(self._pending)
-            device = self._rx.get(msg.arbitration_id)
-            if device is None:
+            devices = self._rx.get(msg.arbitration_id)
+            if devices is None:
                 self.counters["error_frames" if msg.is_error_frame else "unknown_id_frames"] += 1
                 continue
-            for answer in self.faults.device_frames(device.node, device.on_frame(msg, t_rx), t):
-                for out in self.faults.tx(answer, t):
-                    self._send(out)
+            for device in devices:
+                for answer in self.faults.device_frames(device.node, device.on_frame(msg, t_rx), t):
+                    for out in self.faults.tx(answer, t):
+                        self._send(out)
 
     def _log_frame(self, msg: can.Message) -> None:
         self.record.frame(msg)

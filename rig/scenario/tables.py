@@ -37,8 +37,10 @@ from pydantic import (
     model_validator,
 )
 
+from can_dbc.codec import rig_database
 from controllers.laws import ControllerError, check_params
 from controllers.reference import Reference, ReferenceProfile
+from rig.devices.profiles import PROFILES
 from rig.faults import Fault
 from rig.plant.fmu import refusal
 from rig.plant.resources import variables_path
@@ -233,11 +235,69 @@ class DriveFeedbackTable(_Table):
     bus_voltage: NonNegativeFloat = 0.1  # Get_Bus_Voltage_Current
 
 
-class DrivesTable(_Table):
-    """The two ODrives. Each runs its feedback on its own free-running clock, started
-    phase_L / phase_R after t = 0: two devices are not phase-locked to the controller
-    nor to each other."""
+CanId = Annotated[int, Field(ge=0, le=0x7FF)]  # a standard (11-bit) CAN ID
 
+
+class MitTable(_Table):
+    """The MIT-mode motors (profile "mit"): their CAN IDs and their vendor's ranges (the
+    defaults: CubeMars AK80-9), and the drive's own loop."""
+
+    node_L: CanId = 1  # the left motor's ID: its commands, and byte 0 of its replies
+    node_R: CanId = 2
+    master_id: CanId = 0  # the ID both motors reply on
+    p_max: PositiveFloat = 12.5  # [rad] position range +-p_max
+    v_max: PositiveFloat = 50.0  # [rad/s]
+    kp_max: PositiveFloat = 500.0  # [N m/rad] kp range 0..kp_max
+    kd_max: PositiveFloat = 5.0  # [N m s/rad]
+    t_max: PositiveFloat = 18.0  # [N m]
+    loop_hz: PositiveFloat = 10_000.0  # the drive's torque-law rate
+    counts_per_rev: PositiveInt = 16384  # its encoder
+
+    @model_validator(mode="after")
+    def _ids_distinct(self) -> MitTable:
+        if self.node_R == self.node_L:
+            raise _field_error("node_R", f"CAN ID {self.node_R} is also node_L")
+        for name in ("node_L", "node_R"):
+            if getattr(self, name) == self.master_id:
+                raise _field_error("master_id", f"CAN ID {self.master_id} is also {name}")
+        imu = {m.frame_id: m.name for m in rig_database().messages if "MTi" in m.senders}
+        for name in ("node_L", "node_R", "master_id"):
+            if getattr(self, name) in imu:
+                raise _field_error(name, f"CAN ID {getattr(self, name)} is the IMU's {imu[getattr(self, name)]} frame")
+        return self
+
+
+class Cia402Table(_Table):
+    """The CiA 402 drives (profile "cia402"): their CANopen node ids and the EDS values this
+    rig's drive is configured with (can_dbc/wiprig_cia402.eds; the RPDO deadline is
+    drives.watchdog_timeout, the encoder drives.encoder_cpr)."""
+
+    node_L: Annotated[int, Field(ge=1, le=127)] = 1  # CANopen node id
+    node_R: Annotated[int, Field(ge=1, le=127)] = 2
+    rated_torque: PositiveFloat = 10.0  # [N m] 0x6076
+    max_torque: Annotated[int, Field(ge=0, le=0xFFFF)] = 2000  # [per mille of rated] 0x6072
+    sync_period: PositiveFloat = 0.005  # [s] 0x1006: the SYNC period the drive expects
+    sync_loss_periods: PositiveInt = 3  # SYNC periods without one before a fault
+    heartbeat: NonNegativeFloat = 0.1  # [s] 0x1017 producer heartbeat time; 0 turns it off
+
+    @model_validator(mode="after")
+    def _ids_distinct(self) -> Cia402Table:
+        if self.node_R == self.node_L:
+            raise _field_error("node_R", f"node id {self.node_R} is also node_L")
+        return self
+
+
+_PROFILE_TABLES = ("mit", "cia402")  # the profiles with a table of their own, named as the profile
+
+
+class DrivesTable(_Table):
+    """The two wheel drives, of the family `profile` names (rig.devices.profiles). Each runs on
+    its own free-running clock, started phase_L / phase_R after t = 0: two devices are not
+    phase-locked to the controller nor to each other. The fields above `feedback` apply to
+    every profile (MIT: encoder_cpr and current_time_constant do not); each profile's own
+    are in its table."""
+
+    profile: str = "odrive"  # "odrive" (CANSimple), "mit" (the mini-cheetah frame) or "cia402" (CANopen)
     watchdog_timeout: PositiveFloat = 0.1  # [s]
     current_limit: PositiveFloat = 40.0  # [A]
     torque_constant: PositiveFloat = 0.5  # [Nm/A]
@@ -246,7 +306,28 @@ class DrivesTable(_Table):
     bus_voltage: PositiveFloat = 24.0  # [V]
     phase_L: NonNegativeFloat = 0.0  # [s]
     phase_R: NonNegativeFloat = 0.0  # [s]
-    feedback: DriveFeedbackTable = DriveFeedbackTable()
+    feedback: DriveFeedbackTable = DriveFeedbackTable()  # ODrive's cyclic frames
+    mit: MitTable | None = None  # profile "mit" only: its defaults when not given
+    cia402: Cia402Table | None = None  # profile "cia402" only
+
+    @model_validator(mode="before")
+    @classmethod
+    def _profile_table(cls, data: Any) -> Any:
+        """The chosen profile's own table, with its defaults when the scenario gives none: a
+        resolved scenario names every value the run used, and only those."""
+        profile = data.get("profile") if isinstance(data, dict) else None
+        if profile in _PROFILE_TABLES and data.get(profile) is None:
+            return {**data, profile: {}}
+        return data
+
+    @model_validator(mode="after")
+    def _known_profile(self) -> DrivesTable:
+        if self.profile not in PROFILES:
+            raise _field_error("profile", f"unknown profile {self.profile!r}; one of {sorted(PROFILES)}")
+        for table in _PROFILE_TABLES:
+            if getattr(self, table) is not None and self.profile != table:
+                raise _field_error(table, f"only for profile {table!r}, not {self.profile!r}")
+        return self
 
 
 class BusTable(_Table):
@@ -328,6 +409,16 @@ class Scenario(_Table):  # noqa: PLW1641 - pydantic models are not hashed: equal
                 close = difflib.get_close_matches(name, PlantParameters.model_fields, n=1)
                 hint = f" (did you mean {close[0]}?)" if close else ""
                 raise _field_error(f"controller.params.model.{name}", "unknown plant parameter" + hint)
+        return self
+
+    @model_validator(mode="after")
+    def _faults_fit_the_drives(self) -> Scenario:
+        """A fault made for one drive profile says so when given for another."""
+        profile = self.drives.profile
+        for i, f in enumerate(self.fault):
+            if f.DRIVE_PROFILES is not None and profile not in f.DRIVE_PROFILES:
+                allowed = " or ".join(repr(p) for p in f.DRIVE_PROFILES)
+                raise _field_error(f"fault.{i}.kind", f"{f.kind} faults need drives.profile {allowed}, not {profile!r}")
         return self
 
     @model_validator(mode="after")

@@ -10,7 +10,8 @@ survived or fell, and which figure grew most over that controller's baseline, wi
 the ratio.
 
 The standard set (rig/faults/sets/standard.toml) holds one representative instance of each fault
-kind; `fault_set` reads any file of scenario-style `[[fault]]` tables.
+kind; a matrix runs those that work with its scenario's drive profile. `fault_set` reads any
+file of scenario-style `[[fault]]` tables.
 """
 
 from __future__ import annotations
@@ -35,9 +36,9 @@ UNCHANGED = 1e-9  # a relative change below this is no change (the baseline is r
 _FORMATS = {key: fmt for key, _, fmt in FIGURES}
 
 
-def fault_set(path: str | Path = STANDARD_FAULTS) -> list[Any]:
+def fault_set(path: str | Path = STANDARD_FAULTS, profile: str | None = None) -> list[Any]:
     """The `[[fault]]` tables of a TOML file, validated as a scenario's; errors name the file and
-    the entry."""
+    the entry. With `profile`, only those that work with that `drives.profile`."""
     path = Path(path)
     if not path.is_file():
         raise FaultError(f"fault set {path}: no such file")
@@ -48,7 +49,8 @@ def fault_set(path: str | Path = STANDARD_FAULTS) -> list[Any]:
     extra = sorted(set(doc) - {"fault"})
     if extra or not isinstance(doc.get("fault"), list) or not doc["fault"]:
         raise FaultError(f"fault set {path}: expected [[fault]] tables only" + (f", not {extra}" if extra else ""))
-    return [validate_fault(table, f"fault set {path}: fault {i}") for i, table in enumerate(doc["fault"])]
+    faults = [validate_fault(table, f"fault set {path}: fault {i}") for i, table in enumerate(doc["fault"])]
+    return [f for f in faults if profile is None or f.DRIVE_PROFILES is None or profile in f.DRIVE_PROFILES]
 
 
 @dataclass
@@ -130,19 +132,24 @@ def fault_matrix(
     duration: float = DURATION,
     progress: bool = False,
     run_map: RunMap = in_order,
+    fault_file: str | Path = STANDARD_FAULTS,
 ) -> Matrix:
     """Run every controller without a fault and with each fault (`faults`: rig.faults entries or
-    their command-line strings; default the standard set), through `run_map`; write
+    their command-line strings; default: the set in `fault_file`, the standard one unless given,
+    less the kinds made for another drive profile than the scenario's), through `run_map`; write
     out/fault-matrix.md and the records under out/runs/ (without report.png: a matrix is a few
     hundred runs)."""
     out = Path(out).resolve()  # a worker elsewhere writes where this process means
-    entries = [parse_fault(f) if isinstance(f, str) else f for f in (fault_set() if faults is None else faults)]
+    base = load_scenario(scenario, ["rig.mode='lockstep'", f"rig.duration={duration!r}"])
+    if faults is None:
+        entries = fault_set(fault_file, profile=base.drives.profile)
+    else:
+        entries = [parse_fault(f) if isinstance(f, str) else f for f in faults]
     unknown = [c for c in controllers if c not in law_names() and ":" not in c]
     if unknown or not controllers:
         raise ControllerError(f"controllers {unknown or list(controllers)}: choose from {list(LAWS)}")
     if not entries:
         raise FaultError("fault matrix: no faults to run")
-    base = load_scenario(scenario, ["rig.mode='lockstep'", f"rig.duration={duration!r}"])
     labels = [format_fault(f) for f in entries]
     for label, f in zip(labels, entries, strict=True):
         if f.t_start >= duration:
