@@ -4,10 +4,10 @@ The node reads the scenario for what a robot's software would know (its own
 parameters, the references, the IMU rate) and then talks only CAN. It runs
 until SIGINT/SIGTERM or `--duration` wall-clock seconds.
 
-It never imports the rig: a scenario name, or a file with `--set` overrides, is
-resolved by the rig's own command (`wiprig scenario NAME --json`, run as a
-child process); where no rig is installed (the robot's computer), `--scenario`
-is a resolved scenario file, such as a run record's `scenario.toml`.
+It never imports the rig: a resolved scenario file (a run record's `scenario.toml`, or the
+one the pytest plugin writes for each run) it reads itself; a scenario name, or a file with
+`--set` overrides, is resolved by the rig's own command (`wiprig scenario NAME --json`, run as
+a child process, which costs a second start-up of the rig's imports).
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ from typing import Any
 
 from can_dbc.bus import open_bus
 from can_dbc.errors import WiprigError
-from controllers.config import NodeConfig, build_node
+from controllers.config import RESOLVED_HEADER, NodeConfig, build_node
 from controllers.laws import law_argument
 
 DEFAULT_CONNECT = "tcp/127.0.0.1:7447"  # the rig's default Zenoh endpoint
@@ -103,6 +103,9 @@ def main(argv: list[str] | None = None) -> int:
 def resolved_scenario(scenario: str, overrides: list[str]) -> dict[str, Any]:
     """The scenario document with every value explicit: from the rig's `wiprig scenario` where
     the rig is installed, else read from `scenario` as a resolved file."""
+    path = Path(scenario)
+    if not overrides and path.is_file() and (text := _read(path)).startswith(RESOLVED_HEADER):
+        return _parse(path, text)
     cmd = [
         sys.executable,
         "-m",
@@ -121,12 +124,22 @@ def resolved_scenario(scenario: str, overrides: list[str]) -> dict[str, Any]:
     if "No module named rig" not in out.stderr:
         last = out.stderr.strip().splitlines()[-1] if out.stderr.strip() else f"scenario {scenario!r}: refused"
         raise WiprigError(last.removeprefix("wiprig scenario: "))
-    path = Path(scenario)
     if overrides or not path.is_file():
         raise WiprigError(f"scenario {scenario!r}: no rig installed here to resolve it; give a resolved scenario file")
+    return _parse(path, _read(path))
+
+
+def _read(path: Path) -> str:
     try:
-        return tomllib.loads(path.read_text())
-    except (OSError, tomllib.TOMLDecodeError) as e:
+        return path.read_text()
+    except OSError as e:
+        raise WiprigError(f"scenario file {path}: {e}") from None
+
+
+def _parse(path: Path, text: str) -> dict[str, Any]:
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
         raise WiprigError(f"scenario file {path}: {e}") from None
 
 

@@ -21,6 +21,10 @@ from controllers.laws import ControllerError, make_law
 from controllers.node import ControllerNode
 from controllers.reference import ReferenceProfile
 
+# The first line of a resolved scenario (every value explicit, as the rig writes it into a run
+# record and for a controller process): such a file the node reads itself, without asking the rig.
+RESOLVED_HEADER = "# Resolved scenario: every value this run used. Load it again as a scenario file.\n"
+
 
 @dataclass(frozen=True)
 class NodeConfig:

@@ -34,6 +34,7 @@ def test_a_failing_requirement_reads_like_one_and_keeps_the_record(pytester):
     assert float(m.group(2)) >= 0.5 and abs(float(m.group(1))) > 1e-6
     kept = list(records.glob("*test_impossible*/run0/summary.json"))
     assert kept, "the failed test's record is kept"
+    assert (kept[0].parent / "report.png").stat().st_size > 0, "a kept record has its report.png"
     assert not list(records.glob("*test_upright*")), "a passing test's record is not"
     xml = (pytester.path / "report.xml").read_text()
     assert 'name="rig_run0_record"' in xml and 'name="rig_run0_tilt_max"' in xml and "rig_records_kept" in xml

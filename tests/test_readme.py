@@ -11,7 +11,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -19,6 +18,8 @@ from readme_blocks import ROOT, Block, blocks, scratch
 
 BLOCKS = blocks()
 HOST_MODES = ("sh", "repo", "with-rig", "pytest")
+# s each telemetry line watches the rig before it is ended (the live view) or the rig is (a recording)
+WATCH_S = 8
 ENV = {**os.environ, "RUST_LOG": os.environ.get("RUST_LOG", "error")}
 
 
@@ -82,7 +83,8 @@ def test_pytest_block_passes_as_written(block: Block, tmp_path: Path) -> None:
 @pytest.mark.parametrize("block", _by_mode("with-rig"), ids=lambda b: b.id)
 def test_telemetry_block_runs_beside_a_rig(block: Block, tmp_path: Path) -> None:
     """Each line while a real-time rig runs; a line still running after a while (the live view)
-    is ended with Ctrl-C, as its user would, and must end cleanly."""
+    is ended with Ctrl-C, as its user would, and must end cleanly; a line that ends with the rig
+    (`--exit-on-end`) is given a few seconds of it, then the rig is ended with Ctrl-C."""
     folder = scratch(tmp_path, BLOCKS)
     rig = subprocess.Popen(
         [
@@ -112,11 +114,18 @@ def test_telemetry_block_runs_beside_a_rig(block: Block, tmp_path: Path) -> None
                 stderr=subprocess.PIPE,
                 text=True,
             )
-            try:
-                out, err = proc.communicate(timeout=20)  # the live view runs until Ctrl-C
-            except subprocess.TimeoutExpired:
-                proc.send_signal(signal.SIGINT)
-                out, err = proc.communicate(timeout=30)
+            if "--exit-on-end" in command:
+                try:
+                    out, err = proc.communicate(timeout=WATCH_S)
+                except subprocess.TimeoutExpired:
+                    rig.send_signal(signal.SIGINT)  # the run ends: so must the line
+                    out, err = proc.communicate(timeout=60)
+            else:
+                try:
+                    out, err = proc.communicate(timeout=WATCH_S)  # the live view runs until Ctrl-C
+                except subprocess.TimeoutExpired:
+                    proc.send_signal(signal.SIGINT)
+                    out, err = proc.communicate(timeout=30)
             assert proc.returncode in (0, 130), f"{block.id}: `{command}` exited {proc.returncode}\n{err[-2000:]}"
             # the live view draws on stderr when there is no terminal; the other lines print on stdout
             assert "Traceback" not in err and (out + err).strip(), f"{block.id}: `{command}` printed nothing"
@@ -124,4 +133,3 @@ def test_telemetry_block_runs_beside_a_rig(block: Block, tmp_path: Path) -> None
         rig.send_signal(signal.SIGINT)
         rig.wait(timeout=60)
     assert (folder / "run.parquet").stat().st_size > 0, "the recording was written"
-    time.sleep(0)

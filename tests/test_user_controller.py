@@ -136,3 +136,40 @@ def test_a_users_pytest_file_passes_with_the_users_law(user_package: Path, tmp_p
         timeout=600,
     )
     assert p.returncode == 0 and "1 passed" in p.stdout, p.stdout[-3000:]
+
+
+AUDIT_HOOK = """
+import os, sys
+def _log(event, args):
+    if event == "subprocess.Popen":
+        with open(os.environ["WIPRIG_TEST_SPAWNS"], "a") as f:
+            f.write(" ".join(map(str, args[1])) + "\\n")
+sys.addaudithook(_log)
+"""
+
+
+@pytest.mark.parametrize("given", ["resolved file", "name"])
+def test_the_node_process_reads_a_resolved_scenario_itself_and_asks_the_rig_for_a_name(
+    tmp_path: Path, given: str
+) -> None:
+    """A controller process given a resolved scenario (what the pytest plugin passes for each
+    run, or a record's scenario.toml) starts no rig process; given a name it asks the rig. The
+    processes it starts are seen through an audit hook (sitecustomize) in the process itself."""
+    from rig.scenario import load_scenario, scenario_to_toml
+
+    resolved = tmp_path / "scenario.toml"
+    resolved.write_text(scenario_to_toml(load_scenario("default", ["controller.name='pid'"])))
+    hook = tmp_path / "hook"
+    hook.mkdir()
+    (hook / "sitecustomize.py").write_text(AUDIT_HOOK)
+    spawns = tmp_path / "spawns.txt"
+    spawns.touch()
+    env = {**os.environ, "PYTHONPATH": str(hook), "WIPRIG_TEST_SPAWNS": str(spawns)}
+    scenario = str(resolved) if given == "resolved file" else "default"
+    cmd = [sys.executable, "-m", "controllers", "--scenario", scenario, "--interface", "virtual", "--duration", "0"]
+    p = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=300, check=False)
+    assert p.returncode == 0, p.stdout + p.stderr
+    law = "pid" if given == "resolved file" else "lqr"  # the file's own law; the named scenario's
+    assert p.stdout.startswith(f"controller {law} on virtual:"), p.stdout
+    asked_the_rig = "rig.cli scenario" in spawns.read_text()
+    assert asked_the_rig == (given == "name"), spawns.read_text()

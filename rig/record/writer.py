@@ -59,7 +59,6 @@ import pyarrow.csv as pacsv
 from rig.errors import RecordError, RecordFolderInUse
 from rig.record.files import LineFile, cut_bus_log, replace_file, write_error
 from rig.record.metrics import Metrics
-from rig.record.report import write_report
 from rig.scenario import Scenario, scenario_to_toml
 
 LOG_FORMATS = ("blf", "asc", "mf4")
@@ -276,6 +275,10 @@ class RunRecord:
         if not self.report:
             return self._summary
         try:
+            # imported here: matplotlib is a third of the rig's start-up, and most runs in a
+            # batch or a test (report=False) never draw
+            from rig.record.report import write_report
+
             write_report(self.folder, self.scenario, self.metrics)
         except Exception as e:  # noqa: BLE001 - the record must survive a broken plot: say why it is missing
             self._summary["report_error"] = _message(e)

@@ -17,6 +17,7 @@ from typing import Any
 import tomli_w
 from pydantic import ValidationError
 
+from controllers.config import RESOLVED_HEADER
 from rig.errors import ScenarioError
 from rig.faults import format_fault, parse_fault
 from rig.scenario.tables import PlantParameters, Scenario
@@ -47,8 +48,7 @@ def load_scenario(name_or_path: str | Path, overrides: Iterable[str] = ()) -> Sc
 
 def scenario_to_toml(scenario: Scenario) -> str:
     """The resolved scenario, every value explicit, loadable again by `load_scenario`."""
-    header = "# Resolved scenario: every value this run used. Load it again as a scenario file.\n\n"
-    return header + tomli_w.dumps(scenario.model_dump(exclude_none=True))
+    return RESOLVED_HEADER + "\n" + tomli_w.dumps(scenario.model_dump(exclude_none=True))
 
 
 def _locate(name_or_path: str | Path) -> Path:

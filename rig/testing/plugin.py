@@ -9,11 +9,12 @@ The same test file runs on the virtual bus, on vcan0 or on a real adapter with
 hardware on it: `--rig-interface socketcan --rig-channel vcan0`,
 `--rig-controller external` (the device under test is already on the bus) or
 `--rig-controller "cmd:python -m controllers --interface socketcan --channel vcan0 {scenario}"`
-(a process started for each run; `{scenario}` becomes `--scenario NAME --set ...` with the
-test's scenario and overrides, for a controller that reads them as `python -m controllers` does).
+(a process started for each run; `{scenario}` becomes `--scenario FILE`, the run's resolved
+scenario with the test's overrides, which a controller reads as `python -m controllers` does).
 Each run's record path and summary figures
 are attached to the test report (JUnit XML properties); the records of failed
-tests are kept under `--rig-records` (default `rig-records/`).
+tests are kept under `--rig-records` (default `rig-records/`), each with its report.png
+(drawn only for those: it is most of a short run's wall time).
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ import pytest
 
 from rig.errors import WiprigError
 from rig.loop.run import run_scenario
-from rig.scenario import load_scenario, with_faults
+from rig.scenario import load_scenario, scenario_to_toml, with_faults
 from rig.testing.assertions import Run
 from rig.testing.campaign import rig_campaign  # noqa: F401 - the plugin's second fixture: campaigns as tests
 
@@ -87,9 +88,12 @@ def rig_run(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Callable
                         "in-process virtual bus: give --rig-interface socketcan --rig-channel vcan0 "
                         "(or another bus both processes share)"
                     )
-                args = ["--scenario", str(name), *(a for o in [*given, *cli] for a in ("--set", o))]
+                resolved = tmp_path / f"run{len(runs)}-scenario.toml"  # the node reads it without the rig
+                resolved.write_text(scenario_to_toml(s))
+                args = ["--scenario", str(resolved)]
                 proc = start_controller(shlex.split(controller[4:].replace("{scenario}", shlex.join(args))))
-            result = run_scenario(s, controller="external" if proc else None, out=folder)
+            # report.png only for the records a failure keeps (below): most of a short run's wall time
+            result = run_scenario(s, controller="external" if proc else None, out=folder, report=False)
         except WiprigError as e:
             pytest.fail(f"rig run refused: {e}", pytrace=False)
         finally:
@@ -105,6 +109,7 @@ def rig_run(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Callable
     if report is not None and report.failed:
         for i, folder in enumerate(runs):
             shutil.copytree(folder, keep / f"run{i}", dirs_exist_ok=True)
+            _draw_report(keep / f"run{i}")
         request.node.user_properties.append(("rig_records_kept", str(keep)))
 
 
@@ -131,6 +136,17 @@ def start_controller(command: list[str]) -> subprocess.Popen:
             )
     proc.kill()
     raise WiprigError(f"controller command {shlex.join(command)} was not ready within {COMMAND_READY:g} s")
+
+
+def _draw_report(folder: Path) -> None:
+    """report.png into a kept record, from the record alone; a record too broken to draw keeps
+    what it has (the test's own failure is the message that matters)."""
+    from rig.record.report import write_report  # matplotlib: only when a failure keeps a record
+
+    try:
+        write_report(folder, load_scenario(folder / "scenario.toml"), None)
+    except (WiprigError, OSError, ValueError) as e:
+        (folder / "report_error.txt").write_text(f"{type(e).__name__}: {e}\n")
 
 
 def _attach(request: pytest.FixtureRequest, i: int, folder: Path, summary: dict) -> None:
