@@ -197,7 +197,7 @@ def test_lockstep_at_full_rate_changes_nothing_whoever_watches(browser, processe
     zport, rig_id = free_port(), f"lock{os.getpid()}"
     url = dashboard(processes, "--connect", f"tcp/127.0.0.1:{zport}")
     page, slow = PageProbe(browser, url), PageProbe(browser, url)
-    slow.page.context.new_cdp_session(slow.page).send("Emulation.setCPUThrottlingRate", {"rate": 20})
+    slow.throttle(20)
     args = ("--duration", "20", "--seed", "7", "--fault", "bus_off:t=10+0.3", "--fault", "push:force=60:t=15+0.2")
     run = rig(processes, rig_id, zport, tmp_path / "watched", *args)
     telemetry = PlantFeed(zport, rig_id)
@@ -328,6 +328,33 @@ def test_an_hour_of_telemetry_holds_no_more_than_a_window():
     assert len(page.log.data["t"]) == 200
 
 
+def test_a_lane_never_lowers_its_rollover():
+    """BokehJS does not shorten a typed-array column longer than a stream's rollover: a rollover
+    lowered by one (the rate wobbling around 100 Hz) left the browser's newest row stale for good
+    (docs/dashboard.md). Here the rate falls from 101 to under 100 Hz while a lane streams: the
+    rollover it streams with stays where it was, and the source keeps a window's rows."""
+    from bokeh.document import Document
+    from bokeh.document.events import ColumnsStreamedEvent
+    from bokeh.models import ColumnDataSource
+
+    from rig.dashboard.buffers import Rolling
+    from rig.dashboard.plots import Lane
+
+    doc, source = Document(), ColumnDataSource({"t": np.empty(0), "x": np.empty(0)})
+    doc.add_root(source)
+    rollovers: list[int] = []
+    doc.on_change(lambda e: rollovers.append(e.rollover) if isinstance(e, ColumnsStreamedEvent) else None)
+    lane, buffer, t = Lane(source, dict), Rolling(["t", "x"], 10_000), 0.0
+    for tick in range(400):  # ten rows a tick, as the page's 100 ms ticks get them at 100 Hz
+        for _ in range(10):
+            t += 1 / 101 if tick < 150 else 1 / 99
+            buffer.append({"t": t, "x": t})
+        lane.show(buffer, t, 10.0, fresh=tick == 0)
+    from_rate_now = math.ceil(buffer.rate() * 10.0) * 3 // 2 + 10
+    assert from_rate_now < rollovers[0], "the rate fell far enough to lower a rollover taken from it"
+    assert rollovers == sorted(rollovers) and len(source.data["t"]) == rollovers[-1] >= 10.0 * 99
+
+
 def test_bad_input_is_one_line_naming_it(record, tmp_path):
     def wiprig(*args: str) -> subprocess.CompletedProcess:
         return subprocess.run([sys.executable, "-m", "rig.cli", "dashboard", *args], capture_output=True, text=True,
@@ -351,11 +378,19 @@ def test_bad_input_is_one_line_naming_it(record, tmp_path):
 
 def test_the_dashboard_bench_reads_the_lag_in_a_real_browser(browser):
     """`wiprig bench --dashboard --quick --json`: a real-time rig, a dashboard and a headless
-    chromium, the lag read ten times a second; its figures are consistent, the target is there
-    (whether it passes is the machine's business), the browser said no error."""
+    chromium, the lag read ten times a second, the page alone then beside a slow tab; its figures
+    are consistent, the targets are there (whether the lag's pass is the machine's business), the
+    browser's plant source is bounded and in time order past its rollover, no error was said."""
     r = bench_json("--dashboard")
-    assert r["readings"] >= 2, r  # ten a second on a quiet machine; each is a call into the browser
-    assert r["lag_median_s"] <= r["lag_p90_s"] <= r["lag_max_s"] and r["lag_median_s"] < LAG_BOUND, r
-    assert r["floor_s"] == 0.05 and r["lag_over_floor"] == pytest.approx(r["lag_median_s"] / 0.05)
-    assert [t["name"] for t in r["targets"]] == ["page behind the rig, median"]
+    for lag in (r["lag"], r["lag_alone"], r["lag_beside_slow_tab"]):
+        assert lag["readings"] >= 2, r  # ten a second on a quiet machine; each is a call into the browser
+        assert lag["p50_s"] <= lag["p99_s"] <= lag["max_s"] and lag["p50_s"] < LAG_BOUND, r
+    assert r["floor_s"] == 0.05 and r["lag_over_floor"] == pytest.approx(r["lag"]["p50_s"] / 0.05)
+    assert [t["name"] for t in r["targets"]] == [
+        "page behind the rig, p99 [s]",
+        "the same, beside a slow tab, p99 [s]",
+        "browser's plant rows, in order",
+    ]
+    assert r["plant_rows_in_order"] and r["plant_rows_held"] <= r["plant_rows_bound"], r
+    assert r["rig_alone"]["seconds"] > 0 and r["memory_end"]["browser_heap_mb"] > 0
     assert r["console_errors"] == []

@@ -100,8 +100,15 @@ def empty(columns: Sequence[str]) -> dict[str, np.ndarray]:
 
 class Lane:
     """One buffer drawn through one source: each update the rows since the last (streamed, the
-    oldest rolling out past a window's worth), or the whole window again when the page starts
-    over (another rig, a new run, another window, a jump in a replay)."""
+    oldest rolling out past a window and a half of rows), or the whole window again when the
+    page starts over (another rig, a new run, another window, a jump in a replay).
+
+    The rollover never goes down while a lane streams: BokehJS does not shorten a typed-array
+    column that is longer than a stream's rollover (it overwrites all but its last rows), so a
+    rollover of 1510 after one of 1511 left the browser's last row stale for good, and the rows
+    behind it shifted into the middle of the line at each stream, while the server's copy (and
+    the page's acknowledgements) went on. The rate the rollover comes from wobbles (a dropped
+    sample, or the rounding of a sum of steps, moves rate * window across a whole number)."""
 
     def __init__(self, source: ColumnDataSource, view: Callable[[Columns], Mapping[str, Any]]) -> None:
         self.source = source
@@ -109,20 +116,22 @@ class Lane:
         self._buffer: Rolling | None = None
         self._key: tuple[int, int] = (0, 0)
         self._next = 0
+        self._rollover = 0
 
     def show(self, buffer: Rolling, t_end: float, window: float, fresh: bool) -> None:
         rate = buffer.rate()
         stride = stride_for(rate, window, MAX_POINTS)
         key = (stride, len(buffer.columns))
+        rows = MAX_POINTS if rate is None else math.ceil(rate * window / stride)
         if fresh or buffer is not self._buffer or key != self._key:
-            self._buffer, self._key = buffer, key
+            self._buffer, self._key, self._rollover = buffer, key, 0
             self._next, cols = buffer.read(t_from=t_end - window, t_to=t_end, stride=stride)
             self.source.data = dict(self.view(cols))
             return
         self._next, cols = buffer.read(since=self._next, t_to=t_end, stride=stride)
+        self._rollover = max(self._rollover, rows + rows // 2 + 10)
         if len(cols["t"]):
-            rows = MAX_POINTS if rate is None else math.ceil(rate * window / stride)
-            self.source.stream(dict(self.view(cols)), rollover=rows + rows // 2 + 10)
+            self.source.stream(dict(self.view(cols)), rollover=self._rollover)
 
 
 class TimeAxis:

@@ -5,7 +5,7 @@ measures with and tests/test_dashboard.py checks with.
         page = PageProbe(b, url)                  # a tab of its own
         page.data("plant")["t"]                   # a data source's columns, as the browser has them
     rig = WiprigProcess("run", "--mode", "realtime", ...)   # a `wiprig` child process, its output read as it comes
-    feed = PlantFeed(port, rig_id)                # the rig's plant samples, straight from Zenoh
+    feed = PlantFeed(port, rig_id)                # the rig's plant samples and timing, straight from Zenoh
     measure_lag(page, feed, 5.0)                  # how far the page is behind the rig, ten times a second
 
 Playwright (a test dependency, `pip install 'wiprig[test]'`) is imported only when a browser is
@@ -78,18 +78,26 @@ class WiprigProcess:
 
 
 class PlantFeed:
-    """The rig's plant samples as this process receives them from Zenoh: (t, values) in order."""
+    """The rig's plant samples as this process receives them from Zenoh: (t, values) in order;
+    and its `timing` messages (real-time factor, lateness over each simulated second)."""
 
     def __init__(self, zenoh_port: int, rig_id: str) -> None:
         self.session = zenoh.open(zenoh_config(TelemetryConfig(listen=[], connect=[f"tcp/127.0.0.1:{zenoh_port}"])))
         self.plant: list[tuple[float, dict[str, Any]]] = []
+        self.timing: list[dict[str, Any]] = []
         self._received = math.nan  # the wall clock when the newest sample came
-        self._sub = self.session.declare_subscriber(f"wiprig/{rig_id}/plant", self._on_sample)
+        self._subs = [
+            self.session.declare_subscriber(f"wiprig/{rig_id}/plant", self._on_sample),
+            self.session.declare_subscriber(f"wiprig/{rig_id}/timing", self._on_timing),
+        ]
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         msg = json.loads(sample.payload.to_bytes())
         self.plant.append((msg["t"], msg["values"]))
         self._received = time.monotonic()
+
+    def _on_timing(self, sample: zenoh.Sample) -> None:
+        self.timing.append(json.loads(sample.payload.to_bytes()))
 
     def latest(self) -> float | None:
         return self.plant[-1][0] if self.plant else None
@@ -149,6 +157,19 @@ class PageProbe:
             "() => { const t = Bokeh.documents[0].get_model_by_name('plant').data.t; return t.length ? t[t.length - 1] : null }"
         )
 
+    def heap_bytes(self) -> int:
+        """The tab's JavaScript heap in use, after a garbage collection (Chromium's DevTools protocol)."""
+        cdp = self.page.context.new_cdp_session(self.page)
+        try:
+            cdp.send("HeapProfiler.collectGarbage")
+            return int(cdp.send("Runtime.getHeapUsage")["usedSize"])
+        finally:
+            cdp.detach()
+
+    def throttle(self, rate: float) -> None:
+        """Make the tab's CPU `rate` times slower (Chromium's DevTools protocol): a slow machine's tab."""
+        self.page.context.new_cdp_session(self.page).send("Emulation.setCPUThrottlingRate", {"rate": rate})
+
     def x_range(self) -> tuple[float, float]:
         """The plots' time axis [s]."""
         return tuple(
@@ -186,15 +207,17 @@ class PageProbe:
 
 
 def measure_lag(page: PageProbe, feed: PlantFeed, seconds: float, realtime: bool = True) -> list[float]:
-    """How far the page is behind the rig, read ten times a second for `seconds` [simulated s]:
+    """How far the page is behind the rig, read ten times a second for `seconds` [wall s]:
     in real time the rig's time now (`PlantFeed.sim_now`, which is wall seconds) minus the
     newest sample the page has; otherwise the newest sample this process received minus the
-    page's (divide by the real-time factor for wall seconds)."""
+    page's (divide by the real-time factor for wall seconds). The rig's time is taken before
+    and after the call into the browser and the two averaged: the page is read in between."""
+    rig_time = feed.sim_now if realtime else feed.latest
     lags = []
     end = time.monotonic() + seconds
     while time.monotonic() < end:
-        rig_t, t = (feed.sim_now() if realtime else feed.latest()), page.last_t()
-        if rig_t is not None and t is not None:
-            lags.append(max(rig_t - t, 0.0))
+        before, t, after = rig_time(), page.last_t(), rig_time()
+        if before is not None and t is not None:
+            lags.append(max((before + after) / 2 - t, 0.0))
         time.sleep(0.1)
     return lags
