@@ -59,9 +59,12 @@ def test_a_small_matrix_tells_survived_from_fell(tmp_path: Path, plant_fmu2: Pat
             assert not (folder / "report.png").exists(), "a matrix skips the per-run plot"
 
 
-def test_the_standard_set_has_one_fault_of_each_kind_within_the_runs() -> None:
-    faults = fault_set()
-    assert sorted(f.kind for f in faults) == sorted(KINDS)
+@pytest.mark.parametrize("profile", ["odrive", "mit", "cia402"])
+def test_the_standard_set_has_one_fault_of_each_kind_within_the_runs(profile: str) -> None:
+    """Per drive profile: the frame faults on its own frames, the drive faults made for it."""
+    faults = fault_set(profile=profile)
+    kinds = [kind for kind, cls in KINDS.items() if cls.DRIVE_PROFILES is None or profile in cls.DRIVE_PROFILES]
+    assert sorted(f.kind for f in faults) == sorted(kinds)
     assert all(0 < f.t_start < 8.0 for f in faults)
 
 

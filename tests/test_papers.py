@@ -120,10 +120,13 @@ def assert_li_zhang_tracks(run: Run, t_end: float) -> None:
     assert max(np.abs(run.plant["tau_L"]).max(), np.abs(run.plant["tau_R"]).max()) <= limit + 1e-6
 
 
-@pytest.mark.parametrize("name", ["li-zhang-2010", "li-zhang-2010-physical"])
-def test_li_zhang_paper_scenario(tmp_path: Path, name: str) -> None:
-    """Section 6 with 5 % noise and the paper's sin t / cos t disturbances, 20 s as the paper's figures."""
-    run = rig_run(tmp_path, name)
+@pytest.mark.parametrize(
+    "name, profile", [("li-zhang-2010", "odrive"), ("li-zhang-2010-physical", "odrive"), ("li-zhang-2010", "cia402")]
+)
+def test_li_zhang_paper_scenario(tmp_path: Path, name: str, profile: str) -> None:
+    """Section 6 with 5 % noise and the paper's sin t / cos t disturbances, 20 s as the paper's
+    figures; on CiA 402 drives too (their 20 N m: 2000 per mille of a 10 N m rated torque)."""
+    run = rig_run(tmp_path, name, f"drives.profile={profile}")
     assert run.scenario.imu.noise_ratio == 0.05 and len(run.scenario.disturbance) == 5
     assert_li_zhang_tracks(run, 20.0)
     assert abs(run.heading_error[0]) == pytest.approx(0.2, abs=1e-9), (
@@ -190,9 +193,13 @@ def assert_dao_recovers(run: Run, t_tilt: float, t_heading: float = 5.0, t_posit
 # takes that to 6.51 s and 4.81 s (plan_lean 0.6), PLANNED with it to 4.49 s. The scenario ships
 # PLANNED with plan_lean 0.75 and the PitchEstimator: 4.11 s (test_dao_physical_meets_the_issues_5_s).
 # Table V stays as the comparison. dao-2019 ships FAST with the estimator: 3.93 s.
+# On CiA 402 drives the scenario's 1000 N m a wheel is 2000 per mille of a 500 N m rated torque
+# (a step of 0.5 N m): tilt settled at 3.70 s (3.93 s on ODrive: the TPDOs come at the SYNC, no lag).
+CIA402_DAO = ("drives.profile=cia402", "drives.cia402.rated_torque=500.0")
 DAO_CASES = {
     "table-v-idealised": ("dao-2019", (*TABLE_V, *NO_ESTIMATE), 7.0),
     "shipped-idealised": ("dao-2019", (), 4.5),
+    "shipped-idealised-cia402": ("dao-2019", CIA402_DAO, 4.5),
     "table-v-physical": ("dao-2019-physical", (*TABLE_V, *PLAN_06), 7.0),
     "planned-physical-plan-0.6": ("dao-2019-physical", PLAN_06, 5.0),
     "shipped-physical": ("dao-2019-physical", (), 4.5),

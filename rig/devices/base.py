@@ -65,6 +65,12 @@ class Drive(Device, Protocol):
         return the cyclic frames due since the last call."""
         ...
 
+    @property
+    def frames(self) -> dict[str, int]:
+        """Every frame it sends or takes, by its profile's name (ODrive: the CANSimple commands;
+        MIT: command, reply; CiA 402: the CANopen services), and its ID: what frame faults name."""
+        ...
+
     def frame_id(self, command: str) -> int:
         """The ID of its frame `command`, by its profile's name (ODrive: a CANSimple command, e.g. "Estop")."""
         ...

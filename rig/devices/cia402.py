@@ -39,6 +39,7 @@ Behaviour, and why it is so:
 
 from __future__ import annotations
 
+import functools
 import math
 import struct
 from collections import Counter
@@ -72,6 +73,16 @@ _NMT_OPERATIONAL, _NMT_STOPPED, _NMT_PRE_OPERATIONAL = 5, 4, 127
 _ABORT_MAPPING_LENGTH = 0x06040042  # the number and length of the objects exceed the PDO length
 _ABORT_NOT_MAPPABLE = 0x06040041
 _ABORT_VALUE_RANGE = 0x06090030
+
+
+@functools.cache
+def cia402_services() -> tuple[str, ...]:
+    """The names `Cia402Drive.frames` gives its frames, one PDO each for the EDS's PDO
+    communication objects: known before any drive is built (a fault names them in a scenario)."""
+    od = canopen.import_od(str(EDS))
+    rpdos = [f"RPDO{i - 0x1400 + 1}" for i in range(0x1400, 0x1600) if i in od]
+    tpdos = [f"TPDO{i - 0x1800 + 1}" for i in range(0x1800, 0x1A00) if i in od]
+    return ("NMT", "SYNC", "EMCY", "SDO_RX", "SDO_TX", "HEARTBEAT", *rpdos, *tpdos)
 
 
 @dataclass
@@ -220,9 +231,11 @@ class Cia402Drive(Drive):
     def command_ids(self) -> frozenset[int]:
         return self._rpdo_ids
 
-    def frame_id(self, command: str) -> int:
-        """By CANopen service: "NMT", "SYNC", "EMCY", "SDO_RX", "SDO_TX", "HEARTBEAT", "RPDO1", "TPDO1", ..."""
-        ids = {
+    @property
+    def frames(self) -> dict[str, int]:
+        """By CANopen service (`cia402_services`): "NMT", "SYNC", "EMCY", "SDO_RX", "SDO_TX",
+        "HEARTBEAT", "RPDO1", "TPDO1", ..., with the COB-IDs the drive starts with."""
+        return {
             "NMT": 0x000,
             "SYNC": self._sync_id,
             "EMCY": self.local.emcy.cob_id,
@@ -232,6 +245,9 @@ class Cia402Drive(Drive):
             **{f"RPDO{n}": m.predefined_cob_id for n, m in self.local.rpdo.map.items()},
             **{f"TPDO{n}": m.predefined_cob_id for n, m in self.local.tpdo.map.items()},
         }
+
+    def frame_id(self, command: str) -> int:
+        ids = self.frames
         if command not in ids:
             raise KeyError(f"{self.node}: CANopen services are {sorted(ids)}, not {command!r}")
         return ids[command]

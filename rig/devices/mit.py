@@ -40,6 +40,7 @@ from rig.devices.base import Drive
 
 REST, MOTOR_MODE = 0, 1  # the drive's state, as `Drive.state` reports it
 MIT_DRIVE_NODES = {"L": "MIT_L", "R": "MIT_R"}  # the rig's wheel drives: side -> event source
+MIT_FRAMES = ("command", "reply")  # the frames of a motor, by the names `MitDrive.frames` gives them
 MIT_ERRORS = {"WATCHDOG_TIMER_EXPIRED": 0x1, "DC_BUS_UNDER_VOLTAGE": 0x2}  # the rig's latched bits
 FORCED_WATCHDOG = 1e-9  # [s] the timeout that makes the watchdog expire at its next check
 
@@ -111,9 +112,13 @@ class MitDrive(Drive):
     def command_ids(self) -> frozenset[int]:
         return frozenset({self.motor_id})
 
+    @property
+    def frames(self) -> dict[str, int]:
+        """ "command" (the controller's frames, the special ones too) and "reply"."""
+        return {"command": self.motor_id, "reply": self.master_id}
+
     def frame_id(self, command: str) -> int:
-        """ "command" (the controller's frames, the special ones too) or "reply"."""
-        ids = {"command": self.motor_id, "reply": self.master_id}
+        ids = self.frames
         if command not in ids:
             raise KeyError(f"{self.node}: MIT mode has frames {sorted(ids)}, not {command!r}")
         return ids[command]

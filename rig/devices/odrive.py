@@ -208,6 +208,11 @@ class ODriveAxis(Drive):
     def command_ids(self) -> frozenset[int]:
         return frozenset({self.frame_id("Set_Input_Torque")})
 
+    @property
+    def frames(self) -> dict[str, int]:
+        """Its CANSimple commands (the DBC's Axis<id>_<command> without the prefix) and their IDs."""
+        return {cmd: codec.frame_id for cmd, codec in self._codecs.items()}
+
     def frame_id(self, command: str) -> int:
         return self._codecs[command].frame_id
 

@@ -88,6 +88,13 @@ class BaseFault(BaseModel):
 
     # -- every fault: where its events come from, what it needs of the rig, its window's edges --
 
+    def profile_refusal(self, profile: str) -> str | None:
+        """Why it cannot act on drives of `profile` (`field: what is wrong`); None: it can."""
+        if self.DRIVE_PROFILES is None or profile in self.DRIVE_PROFILES:
+            return None
+        allowed = " or ".join(repr(p) for p in self.DRIVE_PROFILES)
+        return f"kind: {self.kind} faults need drives.profile {allowed}, not {profile!r}"
+
     def sources(self, run: Run) -> tuple[str, ...]:
         """The event sources it acts on: bus, a drive's node (ODrive_L, MIT_R, ...), MTi or plant."""
         return ("bus",)

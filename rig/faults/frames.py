@@ -1,7 +1,8 @@
 """Frame faults: what happens to the frames of one message between the devices and the controller.
 
-A frame fault names its frames by `message` (a DBC name, a CANSimple command of every axis
-such as "Get_Encoder_Estimates", an ID, or "*") and acts on them on the way to the
+A frame fault names its frames by `message` (a DBC name, a drive frame of both drives by its
+profile's name such as "Get_Encoder_Estimates" or CiA 402's "TPDO2", one drive's such as
+"CiA402_L_TPDO2", an ID, or "*"; `bus_frames` says which) and acts on them on the way to the
 controller (tx) or to the drives (rx). The injector passes each frame through the frame
 faults of its ID and direction in the order they were given (`on_frame`).
 """
@@ -9,21 +10,24 @@ faults of its ID and direction in the order they were given (`on_frame`).
 from __future__ import annotations
 
 import math
-import re
+from collections import Counter
+from collections.abc import Mapping
 from typing import Annotated, ClassVar, Literal
 
 import can
 from pydantic import Field, NonNegativeFloat, PositiveInt
 
-from can_dbc.codec import RigDatabase
+from can_dbc.codec import RigDatabase, rig_database
+from rig.devices.base import Drive
+from rig.devices.profiles import AXIS_MESSAGE, frame_profiles
 from rig.faults.base import BaseFault, CanId, Run, Slot, copy_frame, did_you_mean
 
 Probability = Annotated[float, Field(ge=0.0, le=1.0)]
 
 
 class FrameFault(BaseFault):
-    """Acts on the frames of `message`: a DBC name, a CANSimple command (both axes), an ID, or
-    "*". `direction`: "tx" (devices to controller), "rx" (controller to drives) or "both";
+    """Acts on the frames of `message`: a DBC name, a drive frame (both drives, or one), an ID,
+    or "*". `direction`: "tx" (devices to controller), "rx" (controller to drives) or "both";
     default: from the DBC's sender ("*": both). Each matching frame in the window is affected
     with probability `p`, up to `count` frames in all."""
 
@@ -36,9 +40,19 @@ class FrameFault(BaseFault):
     count: PositiveInt | None = None
 
     def prepare(self, slot: Slot, run: Run) -> None:
-        slot.ids = message_ids(run.db, self.message)
-        direction = self.direction or sender_direction(run.db, slot.ids)
+        slot.ids = message_ids(run, self.message)
+        direction = self.direction or sender_direction(run, slot.ids)
         slot.directions = ("tx", "rx") if direction == "both" else (direction,)
+
+    def profile_refusal(self, profile: str) -> str | None:
+        """A message that names another drive profile's frames (Get_Encoder_Estimates on CiA 402)."""
+        if not isinstance(self.message, str) or self.message == "*":
+            return None
+        profiles = frame_profiles(rig_database(), self.message)
+        if profiles is None or profile in profiles:
+            return None
+        made_for = " or ".join(repr(p) for p in profiles)
+        return f"message: {self.message!r} is a frame of drives.profile {made_for}, not of {profile!r}"
 
     def in_chain(self, slot: Slot, direction: str, arbitration_id: int) -> bool:
         return direction in slot.directions and (slot.ids is None or arbitration_id in slot.ids)
@@ -219,32 +233,70 @@ class Freeze(PayloadFault):
 # -- which frames a fault names -----------------------------------------------------------------------
 
 
-def message_ids(db: RigDatabase, selector: str | int) -> frozenset[int] | None:
-    """The IDs a message selector names: a DBC name, a CANSimple command (every axis), an ID,
-    "*" (None: every frame)."""
+def bus_frames(db: RigDatabase, drives: Mapping[str, Drive]) -> dict[str, frozenset[int]]:
+    """Every name a frame fault may give on this run's bus, and the IDs it names: the DBC's
+    messages other than the drives' (the IMU's), then each drive's frames by its profile's name
+    (both drives: Get_Encoder_Estimates, TPDO2, reply) and by drive (the DBC's name where it
+    describes the frame, Axis8_Get_Encoder_Estimates, else <node>_<name>: CiA402_L_TPDO2;
+    none for an ID both drives share, CANopen's NMT and SYNC, MIT's reply). With no drives (a
+    bare injector), the DBC's drives."""
+    names: dict[str, set[int]] = {}
+    for m in db.messages:
+        axis = AXIS_MESSAGE.fullmatch(m.name)
+        if axis is None or not drives:
+            names[m.name] = {m.frame_id}
+        if axis is not None and not drives:
+            names.setdefault(axis.group(2), set()).add(m.frame_id)
+    owners = Counter(i for d in drives.values() for i in set(d.frames.values()))
+    for d in drives.values():
+        for name, i in d.frames.items():
+            names.setdefault(name, set()).add(i)
+            if owners[i] == 1:
+                names[_dbc_name(db, i, name) or f"{d.node}_{name}"] = {i}
+    return {name: frozenset(ids) for name, ids in names.items()}
+
+
+def _dbc_name(db: RigDatabase, frame_id: int, name: str) -> str | None:
+    """The DBC's name of a drive's frame `name`, if the DBC describes it (Axis8_<name>)."""
+    try:
+        message = db.message_by_id(frame_id).name
+    except KeyError:
+        return None
+    return message if message.endswith("_" + name) else None
+
+
+def message_ids(run: Run, selector: str | int) -> frozenset[int] | None:
+    """The IDs a message selector names on this run's bus (`bus_frames`): a name, an ID, "*"
+    (None: every frame). A frame of another drive profile than the run's is refused, naming it."""
     if selector == "*":
         return None
+    frames = bus_frames(run.db, run.drives)
     if isinstance(selector, int):
-        try:
-            db.message_by_id(selector)
-        except KeyError:
-            raise ValueError(f"message: no frame with ID 0x{selector:03X} in the database") from None
+        if not any(selector in ids for ids in frames.values()):
+            raise ValueError(f"message: no frame with ID 0x{selector:03X} on this run's bus (the IMU's or its drives')")
         return frozenset({selector})
-    names = {m.name: m.frame_id for m in db.messages}
-    if selector in names:
-        return frozenset({names[selector]})
-    commands = {name: i for name, i in names.items() if re.fullmatch(rf"Axis\d+_{re.escape(selector)}", name)}
-    if commands:
-        return frozenset(commands.values())
-    choices = [*names, *{n.split("_", 1)[1] for n in names if re.match(r"Axis\d+_", n)}]
+    if selector in frames:
+        return frames[selector]
+    profiles = frame_profiles(run.db, selector)
+    if profiles is not None:
+        made_for = " or ".join(repr(p) for p in profiles)
+        raise ValueError(f"message: {selector!r} is a frame of drives.profile {made_for}, not of this run's drives")
     raise ValueError(
-        f"message: no message or CANSimple command {selector!r} in the database{did_you_mean(selector, choices)}"
+        f"message: no frame {selector!r} on this run's bus (the IMU's or its drives'){did_you_mean(selector, frames)}"
     )
 
 
-def sender_direction(db: RigDatabase, ids: frozenset[int] | None) -> str:
-    """tx for frames the devices send, rx for the controller's, both for a mix or "*"."""
+def sender_direction(run: Run, ids: frozenset[int] | None) -> str:
+    """tx for frames the devices send, rx for the controller's (by the DBC's sender, else by
+    whether a drive takes it), both for a mix or "*"."""
     if ids is None:
         return "both"
-    kinds = {"rx" if "Controller" in db.message_by_id(i).senders else "tx" for i in ids}
+    kinds = {_direction(run, i) for i in ids}
     return kinds.pop() if len(kinds) == 1 else "both"
+
+
+def _direction(run: Run, frame_id: int) -> str:
+    try:
+        return "rx" if "Controller" in run.db.message_by_id(frame_id).senders else "tx"
+    except KeyError:
+        return "rx" if any(frame_id in d.rx_ids for d in run.drives.values()) else "tx"

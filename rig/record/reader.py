@@ -8,7 +8,7 @@
     for block in record.plant.blocks(columns, 20_000): ...   or a block of rows at a time
     record.controller                               controller.csv (a law's internals), or None
     record.events                                   events.jsonl, one dict per event
-    record.frames                                   the bus log's data frames, decoded
+    record.frames                                   the bus log's data frames, decoded (any drive profile)
     record.drives_never_armed()                     drives that never armed (summary.json's counts)
 
 A record is readable however its run ended (rig.record.writer says how it is written): a
@@ -32,6 +32,8 @@ import cantools
 import numpy as np
 
 from can_dbc.codec import rig_database
+from rig.devices.decoders import FrameDecoder
+from rig.devices.profiles import PROFILES
 from rig.scenario import Scenario, load_scenario
 
 SIDE_NAMES = {"L": "left", "R": "right"}  # summary.json's drive keys (the master's) as the DBC's sides
@@ -124,11 +126,13 @@ class RunReader:
 
     @functools.cached_property
     def frames(self) -> dict[str, Stream]:
-        """The bus log's data frames by DBC message name, in time order, decoded with the rig's
-        DBC files (a value-table signal as its number, not its label). Error and remote frames
-        carry no signals, and a frame no message describes or a malformed one is left out: the
-        summary's bus figures count those."""
+        """The bus log's data frames by name, in time order: what the rig's DBC files describe
+        (the IMU, ODrive drives) by message name, a value-table signal as its number, not its
+        label; the frames of another drive profile by its description file (`drive_decoder`).
+        Error and remote frames carry no signals, and a frame nothing describes or a malformed
+        one is left out: the summary's bus figures count those."""
         db = rig_database()
+        decode_drive = self.drive_decoder()
         out: dict[str, Stream] = {}
         log = next(self.folder.glob("bus.*"), None)
         if log is None:
@@ -138,11 +142,27 @@ class RunReader:
                 continue
             try:
                 m = db.message_by_id(msg.arbitration_id)
+            except KeyError:
+                decoded = decode_drive(msg) if decode_drive is not None else None
+                if decoded is not None:
+                    out.setdefault(decoded[0], []).append((msg.timestamp, decoded[1]))
+                continue
+            try:
                 values = m.decode(msg.data, decode_choices=False)
-            except (KeyError, ValueError, cantools.database.DecodeError):
+            except (ValueError, cantools.database.DecodeError):
                 continue
             out.setdefault(m.name, []).append((msg.timestamp, values))
         return out
+
+    def drive_decoder(self) -> FrameDecoder | None:
+        """The decoder of the run's drive profile for the frames the DBC does not describe
+        (rig.devices.profiles: MIT's by can_dbc.mit, CiA 402's by the EDS); None for ODrive,
+        whose frames the DBC describes, and for a folder without scenario.toml."""
+        if not (self.folder / "scenario.toml").is_file():
+            return None
+        drives = self.scenario.drives.model_dump()
+        make = PROFILES[drives["profile"]].decoder
+        return None if make is None else make(drives)
 
     def drives_never_armed(self) -> list[str]:
         """The sides ("left", "right") whose drive never armed (entered closed-loop control, the

@@ -124,7 +124,10 @@ def with_faults(scenario: Scenario, texts: Iterable[str]) -> Scenario:
         return scenario
     data = scenario.model_dump()
     data["fault"] = [*data["fault"], *(parse_fault(text).model_dump() for text in texts)]
-    return Scenario.model_validate(data)
+    try:
+        return Scenario.model_validate(data)
+    except ValidationError as e:  # a fault the scenario's drives cannot take
+        raise ScenarioError("--fault: " + "; ".join(_describe(err) for err in e.errors())) from None
 
 
 def scenario_warnings(scenario: Scenario) -> list[str]:

@@ -416,9 +416,10 @@ class Scenario(_Table):  # noqa: PLW1641 - pydantic models are not hashed: equal
         """A fault made for one drive profile says so when given for another."""
         profile = self.drives.profile
         for i, f in enumerate(self.fault):
-            if f.DRIVE_PROFILES is not None and profile not in f.DRIVE_PROFILES:
-                allowed = " or ".join(repr(p) for p in f.DRIVE_PROFILES)
-                raise _field_error(f"fault.{i}.kind", f"{f.kind} faults need drives.profile {allowed}, not {profile!r}")
+            refusal = f.profile_refusal(profile)
+            if refusal is not None:
+                field, message = refusal.split(": ", 1)
+                raise _field_error(f"fault.{i}.{field}", message)
         return self
 
     @model_validator(mode="after")

@@ -20,7 +20,9 @@ from typing import Any
 import numpy as np
 
 from can_dbc.codec import rig_database
-from rig.record.reader import RunReader, Stream
+from rig.devices.cia402 import CIA402_DRIVE_NODES
+from rig.devices.mit import MIT_DRIVE_NODES
+from rig.record.reader import SIDE_NAMES, RunReader, Stream
 
 AXIS = rig_database().drive_nodes()  # {"left": 8, "right": 9}, from the DBC
 
@@ -60,14 +62,20 @@ class Run:
         return SignalRequirement(self, name, self.signals["time"], self.signals[name])
 
     def frame(self, name: str) -> FrameRequirement:
-        """`name` is a DBC message name; a drive command name alone (Get_Encoder_Estimates) means both axes."""
-        names = [n for n in self.frames if n == name or n.split("_", 1)[-1] == name]
+        """`name` is a frame's name as the record reader gives it (a DBC message, CiA402_L_TPDO1,
+        MIT_L_reply); a drive frame's name alone (Get_Encoder_Estimates, TPDO1, reply) means both drives."""
+        drives = {f"Axis{node}" for node in AXIS.values()} | {*CIA402_DRIVE_NODES.values(), *MIT_DRIVE_NODES.values()}
+        names = [n for n in self.frames if n == name or (n.endswith("_" + name) and n[: -len(name) - 1] in drives)]
         if not names:
             raise self.fail(f"frame {name} never appeared on the bus")
         return FrameRequirement(self, name, {n: self.frames[n] for n in names})
 
     def drive(self, side: str) -> DriveRequirement:
-        return DriveRequirement(self, side, self.frames.get(f"Axis{AXIS[side]}_Heartbeat", []))
+        """`side`: "left" or "right", a drive of the run's profile (scenario.toml's drives.profile)."""
+        if side not in SIDE_LETTERS:
+            raise KeyError(f"no drive {side!r}; the drives are {sorted(SIDE_LETTERS)}")
+        has_scenario = (self.folder / "scenario.toml").is_file()
+        return DriveRequirement(self, side, self.record.scenario.drives.profile if has_scenario else "odrive")
 
     def fail(self, what: str) -> RequirementError:
         return RequirementError(f"{what} (record: {self.shown_as})")
@@ -144,19 +152,55 @@ class FrameRequirement:
                 )
 
 
+def _odrive_idle(run: Run, side: str, after: float) -> float | None:
+    """The first Heartbeat at or after `after` whose Axis_State is IDLE."""
+    name = f"Axis{AXIS[side]}_Heartbeat"
+    idle = rig_database().choice(name, "Axis_State", "IDLE")
+    return next((t for t, v in run.frames.get(name, []) if t >= after and v["Axis_State"] == idle), None)
+
+
+def _cia402_idle(run: Run, side: str, after: float) -> float | None:
+    """The first statusword (TPDO 1) at or after `after` that is not OPERATION ENABLED, or the
+    first EMCY with an error (a fault: a drive whose master fell silent sends no more TPDOs,
+    since they go out on the master's SYNC, but its RPDO deadline raises one)."""
+    node = CIA402_DRIVE_NODES[SIDE_LETTERS[side]]
+    times = [t for t, v in run.frames.get(f"{node}_TPDO1", []) if t >= after and v["Statusword"] & 0x6F != 0x27]
+    times += [t for t, v in run.frames.get(f"{node}_EMCY", []) if t >= after and v["code"]]
+    return min(times, default=None)
+
+
+def _mit_idle(run: Run, side: str, after: float) -> float | None:
+    """The first plant step at or after `after` with no torque at all from the motor: its
+    watchdog's zero command (a commanded 0 N m is half a 12-bit step off zero), or rest. The
+    motor sends nothing of its own, so a silent master leaves nothing on the bus to tell it by."""
+    t, tau = run.signals["time"], run.signals[f"tau_{SIDE_LETTERS[side]}"]
+    zero = np.flatnonzero((t >= after) & (tau == 0.0))
+    return float(t[zero[0]]) if len(zero) else None
+
+
+SIDE_LETTERS = {name: letter for letter, name in SIDE_NAMES.items()}  # "left" -> "L"
+IDLE = {  # drive profile -> (what idle is, the first time at or after `after` the side's drive was)
+    "odrive": ("IDLE", _odrive_idle),
+    "cia402": ("out of OPERATION ENABLED", _cia402_idle),
+    "mit": ("without torque", _mit_idle),
+}
+
+
 @dataclass(frozen=True)
 class DriveRequirement:
     run: Run
     side: str
-    heartbeats: Stream
+    profile: str
 
     def is_idle_within(self, delay: float, after: float) -> None:
-        """The drive reports IDLE (Heartbeat Axis_State 1) no later than `delay` after `after`."""
-        idle = rig_database().choice(f"Axis{AXIS[self.side]}_Heartbeat", "Axis_State", "IDLE")
-        late = [(t, v) for t, v in self.heartbeats if t >= after]
-        first = next((t for t, v in late if v["Axis_State"] == idle), None)
+        """The drive stops giving torque no later than `delay` after `after`, by what its
+        profile shows of it: ODrive a Heartbeat in IDLE, CiA 402 a statusword out of OPERATION
+        ENABLED or a fault's EMCY, an MIT motor no torque on its wheel (plant.csv)."""
+        what, first_idle = IDLE[self.profile]
+        first = first_idle(self.run, self.side, after)
         if first is None or first - after > delay:
             seen = "never" if first is None else f"only at t = {first:.3f} s"
             raise self.run.fail(
-                f"the {self.side} drive must be IDLE within {delay * 1e3:g} ms after t = {after:g} s, but was {seen}"
+                f"the {self.side} drive ({self.profile}) must be {what} within {delay * 1e3:g} ms "
+                f"after t = {after:g} s, but was {seen}"
             )

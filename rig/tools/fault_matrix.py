@@ -50,7 +50,7 @@ def fault_set(path: str | Path = STANDARD_FAULTS, profile: str | None = None) ->
     if extra or not isinstance(doc.get("fault"), list) or not doc["fault"]:
         raise FaultError(f"fault set {path}: expected [[fault]] tables only" + (f", not {extra}" if extra else ""))
     faults = [validate_fault(table, f"fault set {path}: fault {i}") for i, table in enumerate(doc["fault"])]
-    return [f for f in faults if profile is None or f.DRIVE_PROFILES is None or profile in f.DRIVE_PROFILES]
+    return [f for f in faults if profile is None or f.profile_refusal(profile) is None]
 
 
 @dataclass

@@ -4,7 +4,10 @@ simulated second is expensive, so each test starts as few processes as it can.
 
 - the rig in this process and the controller node in its own (`python -m controllers`), in
   lockstep and in real time, with a third process logging the bus (python-can's logger): one
-  node and one logger for both runs. The node runs a user's law given by its file, outside
+  node and one logger for both runs, on CiA 402 drives (`drives.profile = "cia402"`: the node
+  drives them with canopen's master side, NMT, SYNC and PDOs across processes; the ODrive
+  path across processes is the README's vcan blocks, tests/vcan/test_readme_vcan.py). The
+  node runs a user's law given by its file, outside
   the repository (tests/user_law.py). One law is enough here: the transport does not depend on
   it; each law's node starting as a process is checked on the host
   (tests/test_vcan_hil.py::test_each_law_starts_as_a_node_process), each law's closed loop on
@@ -69,7 +72,7 @@ def frames(path: Path) -> Counter:
 
 
 def test_rig_and_controller_in_separate_processes_over_vcan0(tmp_path):
-    overrides = [*VCAN, f"rig.duration={RUN_S}"]
+    overrides = [*VCAN, f"rig.duration={RUN_S}", "drives.profile='cia402'"]
     node_cmd = [
         sys.executable,
         "-m",
@@ -103,11 +106,14 @@ def test_rig_and_controller_in_separate_processes_over_vcan0(tmp_path):
     for mode, r in results.items():
         assert r.completed, (mode, r.summary)
         # Lockstep answers every one of the 200 samples; in real time an emulated guest on a busy
-        # host starves both processes, and what must hold is only that commands flowed.
-        commands = r.summary["drives"]["L"]["counters"].get("Set_Input_Torque", 0)
-        assert commands > (50 if mode == "lockstep" else 10), (
-            f"{mode}: commands came over vcan0: {commands}, rig counters {r.summary['rig_counters']}"
+        # host starves both processes, and what must hold is only that commands flowed (there the
+        # starved node's SYNC comes late and the drive faults on its SYNC watchdog, as it should).
+        # The drive counts the RPDOs it took (in NMT OPERATIONAL, after the node started it).
+        counters = r.summary["drives"]["L"]["counters"]
+        assert counters.get("rpdo", 0) > (50 if mode == "lockstep" else 10), (
+            f"{mode}: commands came over vcan0: {counters}, rig counters {r.summary['rig_counters']}"
         )
+        assert mode != "lockstep" or counters.get("arms", 0) >= 1, f"OPERATION ENABLED over vcan0: {counters}"
         assert r.summary["rig_counters"].get("unknown_id_frames", 0) == 0, f"{mode}: own frames are not received back"
     lockstep = results["lockstep"].summary
     assert not lockstep["metrics"]["fell"], "the controller keeps the robot up across processes"
