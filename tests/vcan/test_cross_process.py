@@ -34,7 +34,7 @@ from user_law import write_law
 from can_dbc import DBC_DIR
 from can_dbc.bus import open_bus
 from rig.loop.run import run_scenario
-from rig.scenario import load_scenario
+from rig.scenario import load_scenario, scenario_to_toml
 from rig.testing.plugin import start_controller
 
 pytestmark = pytest.mark.vcan
@@ -73,6 +73,8 @@ def frames(path: Path) -> Counter:
 
 def test_rig_and_controller_in_separate_processes_over_vcan0(tmp_path):
     overrides = [*VCAN, f"rig.duration={RUN_S}", "drives.profile='cia402'"]
+    resolved = tmp_path / "scenario.toml"  # read by the node itself: no second start-up of the rig
+    resolved.write_text(scenario_to_toml(load_scenario("default", overrides)))
     node_cmd = [
         sys.executable,
         "-m",
@@ -80,14 +82,9 @@ def test_rig_and_controller_in_separate_processes_over_vcan0(tmp_path):
         "--controller",
         write_law(tmp_path),
         "--scenario",
-        "default",
-        "--interface",
-        "socketcan",
-        "--channel",
-        "vcan0",
+        str(resolved),
         "--stale-timeout",
         "60",
-        *(a for o in overrides for a in ("--set", o)),
     ]
     node = start_controller(node_cmd)
     log = tmp_path / "third-process.blf"
