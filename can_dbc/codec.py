@@ -27,12 +27,12 @@ from can_dbc.errors import DatabaseError
 class Frame(can.Message):
     """A can.Message that is cheap to make and to copy.
 
-    python-can's virtual bus deep-copies every frame for each receiver, and the
-    rig sends thousands of frames per simulated second. can.Message's checked
-    constructor is most of that cost; a Frame fills the slots directly (`of` for
-    a classic data frame, `__deepcopy__` for a copy, as deep as before: a new
-    payload bytearray). `_SLOTS` pins the slots this relies on, so a python-can
-    that adds one fails at import, not with a half-made frame.
+    The rig sends thousands of frames per simulated second, and python-can's virtual
+    bus deep-copies each one for each receiver. can.Message's checked constructor is
+    most of that cost; a Frame fills the slots directly (`of` for a classic data
+    frame, `as_received` for the frame a receiver gets, `__deepcopy__` for a copy, as
+    deep as before: a new payload bytearray). `_SLOTS` pins the slots this relies on,
+    so a python-can that adds one fails at import, not with a half-made frame.
     """
 
     __slots__ = ()
@@ -62,12 +62,22 @@ class Frame(can.Message):
         f.is_rx, f.channel, f.data, f.dlc = True, None, bytearray(data), len(data)
         return f
 
+    @classmethod
+    def as_received(cls, msg: can.Message, timestamp: float, channel: object, is_rx: bool) -> Frame:
+        """`msg` as a receiver sees it: a new Frame with its own timestamp, channel and direction,
+        and `msg`'s payload itself, not a copy. A frame is never changed once sent (whoever changes
+        one, a fault or the rig stamping its arrival time, makes a new one), so the sender and every
+        receiver can share one payload."""
+        f = object.__new__(cls)
+        f.timestamp, f.channel, f.is_rx = timestamp, channel, is_rx
+        f.arbitration_id, f.is_extended_id = msg.arbitration_id, msg.is_extended_id
+        f.is_remote_frame, f.is_error_frame, f.dlc, f.data = msg.is_remote_frame, msg.is_error_frame, msg.dlc, msg.data
+        f.is_fd, f.bitrate_switch, f.error_state_indicator = msg.is_fd, msg.bitrate_switch, msg.error_state_indicator
+        return f
+
     def __deepcopy__(self, memo: dict | None) -> Frame:
-        f = object.__new__(Frame)
-        f.timestamp, f.arbitration_id, f.is_extended_id = self.timestamp, self.arbitration_id, self.is_extended_id
-        f.is_remote_frame, f.is_error_frame, f.channel = self.is_remote_frame, self.is_error_frame, self.channel
-        f.dlc, f.data, f.is_fd, f.is_rx = self.dlc, bytearray(self.data), self.is_fd, self.is_rx
-        f.bitrate_switch, f.error_state_indicator = self.bitrate_switch, self.error_state_indicator
+        f = Frame.as_received(self, self.timestamp, self.channel, self.is_rx)
+        f.data = bytearray(self.data)
         return f
 
 

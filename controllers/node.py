@@ -5,7 +5,7 @@ It arms the two drives the way one arms the real ones, through the adapter of th
 sharing a GroupCounter, keeps the latest encoder estimates, and on every complete IMU sample
 runs the law and sends the two wheel torques. Without a fresh IMU sample for `stale_periods`
 sample periods it goes to a safe state (zero torque, then the drives stopped). The same code runs in the rig's
-process on the virtual bus (`service`, called by the lockstep master) and in
+process on an in-process bus (`service`, called by the lockstep master) and in
 its own process on vcan or a real adapter (`run`).
 """
 

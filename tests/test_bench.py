@@ -13,7 +13,20 @@ from rig.tools.bench import QUICK, SWEEP_RATES
 
 pytestmark = pytest.mark.xdist_group("bench")  # one worker: the module's ~100 s bench fixture is measured once
 
-RATES = ("bare_steps_per_s", "peer_rtf", "rig_rtf", "rig_vs_peer", "bus_floor_rtf", "bus_floor_vs_peer")
+RATES = (
+    "bare_steps_per_s",
+    "peer_rtf",
+    "rig_rtf",
+    "rig_vs_peer",
+    "rig_vs_floor",
+    "rig_virtual_rtf",
+    "rig_virtual_vs_peer",
+    "rig_virtual_vs_floor",
+    "bus_floor_rtf",
+    "bus_floor_vs_peer",
+    "bus_floor_inproc_rtf",
+    "bus_floor_inproc_vs_peer",
+)
 
 
 @pytest.fixture(scope="module")
@@ -39,6 +52,12 @@ def test_the_floor_moves_the_rigs_cyclic_frames(bench):
     bus (all but the few event frames of arming, a handful per run), received at the other end."""
     rig, floor = bench["rig_frames"], bench["bus_floor_frames"]
     assert 0.99 * rig <= floor <= rig, (floor, rig)
+
+
+def test_c_and_c0_move_the_same_frames_on_either_bus(bench):
+    """C and C0 are measured on the rig's inproc bus and on python-can's virtual: the same work."""
+    assert bench["rig_virtual_frames"] == bench["rig_frames"]
+    assert bench["bus_floor_inproc_frames"] == bench["bus_floor_frames"]
 
 
 def test_telemetry_is_measured_or_skipped_with_a_reason(bench):

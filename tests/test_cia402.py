@@ -208,7 +208,7 @@ def test_canopens_master_finds_configures_enables_and_commands_the_drive(built_f
     network = canopen.Network()
     try:
         time.sleep(0.5)
-        network.connect(interface="virtual", channel=channel)
+        network.connect(interface=scenario.bus.interface, channel=channel)  # the rig's in-process bus
         network.scanner.search()
         time.sleep(0.3)
         assert {1, 2} <= set(network.scanner.nodes)

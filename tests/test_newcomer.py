@@ -137,13 +137,13 @@ import pytest
 def test_icy(rig_run):
     rig_run()
 
-def test_cmd_on_the_virtual_bus(rig_run):
+def test_cmd_on_the_in_process_bus(rig_run):
     rig_run("default", "rig.duration=1")
 """
     )
     result = pytester.runpytest_subprocess("--rig-controller", "cmd:python -m controllers {scenario}", "-k", "cmd")
     result.assert_outcomes(failed=1)
-    assert "cannot reach the rig's in-process virtual bus" in result.stdout.str()
+    assert "cannot reach the rig's in-process bus (inproc)" in result.stdout.str()
     result = pytester.runpytest_subprocess("-k", "icy")
     result.assert_outcomes(failed=1)
     text = result.stdout.str()

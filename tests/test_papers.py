@@ -1,7 +1,7 @@
 """The two papers' simulations on the rig over CAN: rig/scenario/library/li-zhang-2010*.toml and dao-2019*.toml.
 
 Every run here is a full rig run (plant FMU, emulated IMU and drives, the controller node on
-the in-process virtual CAN bus), checked from its record (plant.csv, controller.csv,
+the in-process CAN bus), checked from its record (plant.csv, controller.csv,
 report.png) as a user of `wiprig run` would. docs/papers.md has the readings behind the
 scenarios and the numbers these bounds were set from; each bound says what it stands for.
 """

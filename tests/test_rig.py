@@ -1,4 +1,4 @@
-"""The rig end to end on the virtual bus: frames against the plant, balancing, watchdog,
+"""The rig end to end on the in-process bus: frames against the plant, balancing, watchdog,
 arming, determinism, real time, and bad input. Every run is a real run: the FMU, the
 DBC, the emulated devices, python-can buses, the controller node decoding frames."""
 
@@ -24,7 +24,7 @@ from rig.loop.master import Master
 from rig.loop.run import run_scenario
 from rig.record.metrics import Metrics
 from rig.record.writer import RunRecord
-from rig.scenario import load_scenario
+from rig.scenario import load_scenario, with_faults
 
 pytestmark = pytest.mark.xdist_group("rig-default-run")  # one worker: the minute-long default_run is made once
 
@@ -238,6 +238,37 @@ def test_same_seed_same_run(tmp_path, plant_fmu2):
     assert sa == sb
     c = run_scenario(load_scenario("default", ["rig.duration=5", "rig.seed=8"]), out=tmp_path / "c")
     assert (c.folder / "plant.csv").read_bytes() != (a.folder / "plant.csv").read_bytes(), "the seed matters"
+
+
+def test_the_in_process_buses_give_byte_identical_records(tmp_path, plant_fmu2):
+    """The rig's `inproc` bus (the default) and python-can's `virtual`, same seed: the same record,
+    byte for byte, with faults that change, delay, hold, reorder and duplicate frames both ways.
+    A third bus on the channel sees the controller's frames as it sent them (stamped 0.0): on
+    `inproc` every receiver holds the same frame object, so a rig that changed a frame it received
+    (its arrival time, a fault) instead of making a new one would show here."""
+    faults = [
+        "delay:Set_Input_Torque:delay=0.002:jitter=0.001:t=0.5-1.5",
+        "reorder:Set_Input_Torque:count=20:t=1",
+        "reorder:Axis8_Get_Encoder_Estimates:swap=any:count=20:t=1",
+        "duplicate:Axis8_Get_Encoder_Estimates:copies=2:count=5:t=1.5",
+        "bitflip:Get_Iq:p=0.2:t=2-2.5",
+    ]
+    db = cantools.database.Database()
+    for f in sorted(DBC_DIR.glob("*.dbc")):
+        db.add_dbc_file(f)
+    torque_ids = {m.frame_id for m in db.messages if m.name.endswith("Set_Input_Torque")}
+    folders = {}
+    for interface in ("inproc", "virtual"):
+        overrides = ["rig.duration=3", "rig.seed=7", "rig.telemetry=false", f"bus.interface={interface!r}"]
+        s = with_faults(load_scenario("default", [*overrides, "bus.channel='identical'"]), faults)
+        with open_bus(s.bus) as sniffer:
+            r = run_scenario(s, out=tmp_path / interface, report=False)
+            commands = [m.timestamp for m in iter(lambda: sniffer.recv(0.0), None) if m.arbitration_id in torque_ids]
+        assert r.completed and r.summary["faults"], r.summary
+        assert len(commands) > 1000 and set(commands) == {0.0}, interface
+        folders[interface] = r.folder
+    for name in ("plant.csv", "bus.blf", "controller.csv", "events.jsonl"):
+        assert (folders["inproc"] / name).read_bytes() == (folders["virtual"] / name).read_bytes(), name
 
 
 def test_realtime_mode_holds_its_step_rate(tmp_path, plant_fmu2):

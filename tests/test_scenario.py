@@ -42,7 +42,7 @@ def test_default_is_the_li_zhang_robot_under_lqr() -> None:
     assert (p.m_body, p.l_com, p.I_body_pitch, p.m_wheel, p.I_wheel, p.r_wheel, p.track) == (10, 1, 1, 0.2, 0.5, 0.5, 1)
     assert p.reaction_torque is True
     assert (s.controller.name, s.controller.rate_hz) == ("lqr", 200)
-    assert (s.rig.mode, s.rig.duration, s.rig.step, s.bus.interface) == ("lockstep", 60, 0.001, "virtual")
+    assert (s.rig.mode, s.rig.duration, s.rig.step, s.bus.interface) == ("lockstep", 60, 0.001, "inproc")
     assert s.imu.noise_ratio == 0.01
     assert [(d.input, d.kind) for d in s.disturbance] == [("tau_dist_pitch", "sine")]
 

@@ -43,6 +43,7 @@ from typing import Any
 import numpy as np
 import tomli_w
 
+from can_dbc.bus import INPROC, in_process
 from rig.campaign.spec import CampaignError, CampaignSpec, Distribution, Value
 from rig.errors import ScenarioError, WiprigError
 from rig.scenario import Scenario, load_scenario, scenario_to_toml, scenario_warnings, with_faults
@@ -163,9 +164,11 @@ def _resolve(
     """The scenario a case runs: the base scenario with the values as --set overrides, the
     campaign's own settings, the controller (and its tuning, as `wiprig compare` gives it), what
     it believes of the plant (`[campaign] model`) and the faults. A fault that would start after
-    the run's end is refused: it never acts."""
+    the run's end is refused: it never acts. The bus is in-process: the base scenario's own
+    when it is one (either gives the same record), else the rig's."""
+    interface = base["bus"]["interface"] if in_process(base["bus"]["interface"]) else INPROC
     overrides = [f"{key}={_toml_value(value)}" for key, value in values.items()]
-    overrides += [f"rig.seed={seed}", f"fault_seed={seed}", "rig.mode='lockstep'", "bus.interface='virtual'"]
+    overrides += [f"rig.seed={seed}", f"fault_seed={seed}", "rig.mode='lockstep'", f"bus.interface={interface!r}"]
     scenario = with_controller(load_scenario(spec.campaign.scenario, overrides), controller, spec.campaign.duration)
     if spec.campaign.model == "nominal":
         scenario = _believing_the_base(scenario, values, base)

@@ -14,9 +14,9 @@ The choices, each for a reason:
   HTTP server (`dashboard_address="127.0.0.1:0"`: Dask's default ":8787" means every
   interface). A cluster reachable from other machines is one its user starts on purpose
   (README, "Campaigns"); `scheduler=` joins it, with a short connect timeout.
-- Each case on its own in-process virtual bus, channel `campaign-<key>-bus`: a worker given
+- Each case on its own in-process bus, channel `campaign-<key>-bus`: a worker given
   several threads (`dask worker --nthreads 4`) runs cases side by side in one process, where
-  two virtual buses of one channel would be one bus. Telemetry is off (no Zenoh session at all).
+  two in-process buses of one channel would be one bus. Telemetry is off (no Zenoh session at all).
 - A worker that dies mid-case (SIGKILL, out of memory) loses nothing: the scheduler gives its
   tasks to another worker (up to `distributed.scheduler.allowed-failures`, 3 by default; a case
   that kills that many workers is a row with status error). Runs are deterministic, so a rerun
@@ -103,7 +103,7 @@ class CampaignResult:
 
 
 def run_case(case: Case, out: str | Path, keep: Keep = "failed") -> dict[str, Any]:
-    """The task a worker runs: the case in lockstep on its own virtual bus, recorded in
+    """The task a worker runs: the case in lockstep on its own in-process bus, recorded in
     OUT/runs/<case_id> without report.png, scored as `wiprig compare` scores a run; its row.
     A case that raises is a row with status error and the message, never a lost campaign."""
     started = time.perf_counter()
@@ -123,7 +123,7 @@ def run_case(case: Case, out: str | Path, keep: Keep = "failed") -> dict[str, An
 
 
 def _on_own_bus(case: Case) -> Scenario:
-    """The case's scenario (shipped as TOML text) on the virtual bus channel `campaign-<key>-bus`."""
+    """The case's scenario (shipped as TOML text) on the in-process bus channel `campaign-<key>-bus`."""
     return on_own_bus(Scenario.model_validate(tomllib.loads(case.scenario)), f"campaign-{case.key}")
 
 

@@ -63,8 +63,8 @@ OWNED = {
     "fault_seed": "the case seeds derive from [campaign] seed",
     "rig.telemetry": "campaign runs publish nothing (no Zenoh session, no multicast)",
     "rig.mode": "campaign runs are lockstep (deterministic, as fast as the worker goes)",
-    "bus.interface": "each case runs on its own in-process virtual bus",
-    "bus.channel": "each case runs on its own in-process virtual bus",
+    "bus.interface": "each case runs on its own in-process bus",
+    "bus.channel": "each case runs on its own in-process bus",
     "controller.name": "[campaign] controllers names them",
 }
 """Scenario keys the campaign sets itself, and why a file may not vary them."""

@@ -66,7 +66,7 @@ def add_controllers_argument(p: argparse.ArgumentParser) -> None:
 
 def add_bus_arguments(p: argparse.ArgumentParser) -> None:
     """The bus, given on the command line over the scenario's `[bus]`."""
-    p.add_argument("--interface", help="python-can interface (virtual, socketcan, ...)")
+    p.add_argument("--interface", help="python-can interface (inproc, virtual, socketcan, ...)")
     p.add_argument("--channel", help="bus channel (e.g. vcan0)")
 
 

@@ -41,7 +41,7 @@ import can
 import numpy as np
 from tqdm import tqdm
 
-from can_dbc.codec import rig_database
+from can_dbc.codec import Frame, rig_database
 from controllers.node import ControllerNode
 from rig.devices.base import Device, Drive, Imu
 from rig.devices.profiles import build_drives
@@ -95,7 +95,7 @@ class Lateness:
 class Master:
     """One run of a scenario: the plant, two drives and an IMU on `bus`, and the run record.
 
-    `node` is an in-process controller on its own bus (the virtual bus or any
+    `node` is an in-process controller on its own bus (an in-process bus or any
     other): lockstep calls its `service` synchronously, real-time runs it in a
     thread. Without a node the rig serves whatever is on the bus (another
     process, or real hardware).
@@ -317,7 +317,7 @@ class Master:
             if msg is None:
                 return torques
             t_rx = t + self._latency if self.lockstep else self.plant.time
-            msg.timestamp = t_rx
+            msg = Frame.as_received(msg, t_rx, msg.channel, msg.is_rx)  # a sent frame is never changed
             if msg.arbitration_id in self._torque_ids and not msg.is_remote_frame:
                 torques.add(msg.arbitration_id)  # the controller answered, whatever the bus does with it
             for m in self.faults.rx(msg, t_rx):  # the log holds what the bus carried: after the faults

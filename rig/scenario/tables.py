@@ -37,6 +37,7 @@ from pydantic import (
     model_validator,
 )
 
+from can_dbc.bus import INPROC
 from can_dbc.codec import rig_database
 from controllers.laws import ControllerError, check_params
 from controllers.reference import Reference, ReferenceProfile
@@ -331,7 +332,7 @@ class DrivesTable(_Table):
 
 
 class BusTable(_Table):
-    interface: str = Field("virtual", min_length=1)  # any python-can interface name
+    interface: str = Field(INPROC, min_length=1)  # any python-can interface name; inproc: the rig's own bus
     channel: str = Field("wiprig", min_length=1)
     bitrate: PositiveInt = 1_000_000  # [bit/s]
     log_format: Literal["blf", "asc", "mf4"] = "blf"

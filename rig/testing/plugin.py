@@ -5,7 +5,7 @@
         run = rig_run()
         run.signal("alpha").after(2.0).stays_within(0.05)
 
-The same test file runs on the virtual bus, on vcan0 or on a real adapter with
+The same test file runs on the in-process bus, on vcan0 or on a real adapter with
 hardware on it: `--rig-interface socketcan --rig-channel vcan0`,
 `--rig-controller external` (the device under test is already on the bus) or
 `--rig-controller "cmd:python -m controllers --interface socketcan --channel vcan0 {scenario}"`
@@ -28,6 +28,7 @@ from pathlib import Path
 
 import pytest
 
+from can_dbc.bus import in_process
 from rig.errors import WiprigError
 from rig.loop.run import run_scenario
 from rig.scenario import load_scenario, with_faults
@@ -81,10 +82,10 @@ def rig_run(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Callable
         try:
             s = with_faults(load_scenario(name, [*given, *cli]), fault_texts)
             if controller and controller.startswith("cmd:"):
-                if s.bus.interface == "virtual":
+                if in_process(s.bus.interface):
                     raise WiprigError(
                         f"--rig-controller {controller!r} starts a process, which cannot reach the rig's "
-                        "in-process virtual bus: give --rig-interface socketcan --rig-channel vcan0 "
+                        f"in-process bus ({s.bus.interface}): give --rig-interface socketcan --rig-channel vcan0 "
                         "(or another bus both processes share)"
                     )
                 args = ["--scenario", str(name), *(a for o in [*given, *cli] for a in ("--set", o))]

@@ -9,12 +9,13 @@ versions, load average) is part of the record.
 
     A  bare plant   FMU2Slave set / doStep / get in a loop: the FMU's ceiling through fmpy
     B  peer         the same closed loop as C written the fmpy way: simulate_fmu + step_finished
-    C  rig          the default scenario in lockstep over the virtual bus with the LQR node,
-                    telemetry off
+    C  rig          the default scenario in lockstep over its default bus, the rig's own
+                    in-process `inproc`, with the LQR node, telemetry off; and the same over
+                    python-can's `virtual` (the same frames: the gain of the bus alone)
     C0 floor        beside each C run, the plant stepped and read as the rig does, and C's own
                     frames (by ID, size and period) sent, received and logged to BLF over two
                     python-can virtual buses, with nothing else: what any rig on that bus must
-                    do (C/B cannot be better than C0/B)
+                    do (C/B cannot be better than C0/B); and the same over two `inproc` buses
     D  telemetry    C with Zenoh telemetry on in its default configuration (no subscriber)
     E  real time    the default scenario (telemetry as it says) paced to the wall clock at
                     1 kHz: lateness and overruns
@@ -49,7 +50,7 @@ from fmpy import extract, read_model_description, simulate_fmu
 from fmpy.fmi2 import FMU2Slave
 from fmpy.simulation import Recorder
 
-from can_dbc.bus import open_bus
+from can_dbc.bus import INPROC, open_bus
 from can_dbc.codec import Frame, rig_database
 from controllers.laws.on_truth import lqr_feedback
 from controllers.reference import Reference
@@ -61,6 +62,8 @@ from rig.plant.resources import fmu_path
 from rig.scenario import Scenario, load_scenario
 
 SWEEP_RATES = (100, 200, 500)  # Hz: control, IMU and encoder feedback together
+RIG_BUSES = {INPROC: "rig", "virtual": "rig_virtual"}  # C on each bus -> its figures' key
+FLOOR_BUSES = {"virtual": "bus_floor", INPROC: "bus_floor_inproc"}  # C0 on each: on virtual, as it always was
 TELEMETRY_OFF = "rig.telemetry=false"
 
 
@@ -206,18 +209,25 @@ def rig_run(scenario: Scenario, must_stay_up: bool = True) -> dict[str, Any]:
     return {**result.summary, "call_wall_s": wall, "call_cpu_s": cpu}
 
 
-def bus_floor(scenario: Scenario, per_id: dict[str, dict[str, Any]]) -> tuple[float, int]:
+def on_bus(scenario: Scenario, interface: str, channel: str | None = None) -> Scenario:
+    """`scenario` with its bus on `interface` (and `channel`)."""
+    bus = {"interface": interface} | ({"channel": channel} if channel else {})
+    return scenario.model_copy(update={"bus": scenario.bus.model_copy(update=bus)})
+
+
+def bus_floor(scenario: Scenario, per_id: dict[str, dict[str, Any]], interface: str) -> tuple[float, int]:
     """C0: simulated seconds per wall second, and frames moved, of the plant (set, step, read, as
     the rig calls it) and the cyclic frames of a C run (`per_id` from its summary), each sent on
     its period by the side that sends it (the controller's commands the other way), received,
-    and logged to BLF once, as the rig does. No device, codec, controller, record or metric."""
+    and logged to BLF once, as the rig does, over two buses of `interface`. No device, codec,
+    controller, record or metric."""
     db, dt = rig_database(), scenario.rig.step
     schedule: dict[bool, list[tuple[int, int, int]]] = {True: [], False: []}  # from the rig? -> (every, ID, DLC)
     for key, entry in per_id.items():
         if entry["period"]:
             m = db.message_by_id(int(key, 16))
             schedule["Controller" not in m.senders].append((round(entry["period"] / dt), m.frame_id, m.length))
-    config = scenario.bus.model_copy(update={"interface": "virtual", "channel": f"wiprig-bench-floor-{os.getpid()}"})
+    config = on_bus(scenario, interface, f"wiprig-bench-floor-{os.getpid()}").bus
     with (
         tempfile.TemporaryDirectory(prefix="wiprig-bench-") as d,
         Plant(instance_name="floor") as plant,
@@ -348,20 +358,27 @@ def run_bench(plan: Plan, log: Callable[[str], None] = lambda m: None) -> dict[s
     with_telemetry = load_scenario("default", ["rig.telemetry=true", f"rig.duration={plan.loop_s}"])
     telemetry_ok = True
     for i in range(plan.repeats):
-        log(f"repeat {i + 1}/{plan.repeats}: A bare plant, B fmpy peer, C rig, C0 bus floor, D rig + telemetry")
+        log(
+            f"repeat {i + 1}/{plan.repeats}: A bare plant, B fmpy peer, C rig and C0 bus floor "
+            f"({' and '.join(RIG_BUSES)}), D rig + telemetry"
+        )
         add("bare_steps_per_s", bare_plant(plan.bare_steps))
         b = peer(lockstep)
-        c = rig_run(lockstep)
         add("peer_rtf", b)
-        add("rig_rtf", c["real_time_factor"])
+        rigs = {bus: rig_run(on_bus(lockstep, bus)) for bus in RIG_BUSES}
+        c = rigs[INPROC]
         add("rig_call_wall_s", c["call_wall_s"])
         add("rig_call_cpu_s", c["call_cpu_s"])
-        add("rig_vs_peer", c["real_time_factor"] / b)
-        c0, c0_frames = bus_floor(lockstep, c["metrics"]["bus"]["per_id"])
-        add("bus_floor_rtf", c0)
-        add("bus_floor_frames", c0_frames)
-        add("rig_frames", c["metrics"]["bus"]["frames"])
-        add("bus_floor_vs_peer", c0 / b)
+        floors = {bus: bus_floor(lockstep, c["metrics"]["bus"]["per_id"], bus) for bus in FLOOR_BUSES}
+        for bus, key in FLOOR_BUSES.items():
+            add(f"{key}_rtf", floors[bus][0])
+            add(f"{key}_frames", floors[bus][1])
+            add(f"{key}_vs_peer", floors[bus][0] / b)
+        for bus, key in RIG_BUSES.items():
+            add(f"{key}_rtf", rigs[bus]["real_time_factor"])
+            add(f"{key}_frames", rigs[bus]["metrics"]["bus"]["frames"])
+            add(f"{key}_vs_peer", rigs[bus]["real_time_factor"] / b)
+            add(f"{key}_vs_floor", rigs[bus]["real_time_factor"] / floors["virtual"][0])  # C0 as it always was
         if telemetry_ok:
             try:
                 d = rig_run(with_telemetry)
@@ -403,10 +420,18 @@ def run_bench(plan: Plan, log: Callable[[str], None] = lambda m: None) -> dict[s
         "rig_call_wall_s",
         "rig_call_cpu_s",
         "rig_vs_peer",
+        "rig_vs_floor",
+        "rig_frames",
+        "rig_virtual_rtf",
+        "rig_virtual_vs_peer",
+        "rig_virtual_vs_floor",
+        "rig_virtual_frames",
         "bus_floor_rtf",
         "bus_floor_vs_peer",
         "bus_floor_frames",
-        "rig_frames",
+        "bus_floor_inproc_rtf",
+        "bus_floor_inproc_vs_peer",
+        "bus_floor_inproc_frames",
     ):
         out[key] = med[key]
     out["rig_telemetry_rtf"] = med.get("rig_telemetry_rtf")
@@ -506,12 +531,18 @@ def table(r: dict[str, Any]) -> str:
         f"  {'figure':<34} {'median':>14}   [min .. max] runs",
         row("A bare plant [doStep/s]", "bare_steps_per_s", "{:,.0f}"),
         row("B fmpy peer [x real time]", "peer_rtf", "{:.2f}"),
-        row("C rig [x real time]", "rig_rtf", "{:.2f}"),
+        row("C rig, inproc [x real time]", "rig_rtf", "{:.2f}"),
         row("C rig, whole call [s]", "rig_call_wall_s", "{:.2f}"),
         row("C rig, whole call CPU [s]", "rig_call_cpu_s", "{:.2f}"),
         row("C/B", "rig_vs_peer", "{:.3f}"),
-        row("C0 floor [x real time]", "bus_floor_rtf", "{:.2f}"),
-        row("C0/B", "bus_floor_vs_peer", "{:.3f}"),
+        row("C/C0", "rig_vs_floor", "{:.3f}"),
+        row("C rig, virtual [x real time]", "rig_virtual_rtf", "{:.2f}"),
+        row("C/B, virtual", "rig_virtual_vs_peer", "{:.3f}"),
+        row("C/C0, virtual", "rig_virtual_vs_floor", "{:.3f}"),
+        row("C0 floor, virtual [x real time]", "bus_floor_rtf", "{:.2f}"),
+        row("C0/B, virtual", "bus_floor_vs_peer", "{:.3f}"),
+        row("C0 floor, inproc [x real time]", "bus_floor_inproc_rtf", "{:.2f}"),
+        row("C0/B, inproc", "bus_floor_inproc_vs_peer", "{:.3f}"),
         row("D rig + telemetry [x real time]", "rig_telemetry_rtf", "{:.2f}"),
         row("D/C", "telemetry_ratio", "{:.3f}"),
         row("D samples published", "telemetry_samples", "{:.0f}"),

@@ -18,7 +18,7 @@ one after the other (the default: a handful of runs do not pay for a cluster's s
 campaign engine's `rig.campaign.engine.runner` runs the same jobs on Dask (`--workers`,
 `--scheduler`), through the code that runs a campaign's cases. This module cannot import that
 one (tools sit below campaigns), so the command line hands it in. Each job runs on its own
-virtual bus channel (`on_own_bus`), so that jobs sharing a worker process never share a bus.
+in-process bus channel (`on_own_bus`), so that jobs sharing a worker process never share a bus.
 """
 
 from __future__ import annotations
@@ -185,7 +185,7 @@ def run_and_score(
 
 
 def on_own_bus(scenario: Scenario, tag: str) -> Scenario:
-    """`scenario` on the virtual bus channel `<tag>-bus`, which no other run shares (a name
+    """`scenario` on the in-process bus channel `<tag>-bus`, which no other run shares (a name
     ending in digits would not do: python-can's BLF writer reads them as a channel number)."""
     doc = scenario.model_dump()
     doc["bus"]["channel"] = f"{tag}-bus"
