@@ -38,8 +38,10 @@ from __future__ import annotations
 import logging
 import os
 import shutil
+import signal
 import socket
 import sys
+import threading
 import time
 import tomllib
 from collections.abc import Callable, Iterator, Sequence
@@ -52,7 +54,7 @@ from typing import Any, Literal, NamedTuple
 import pyarrow as pa
 import pyarrow.parquet
 import tomli_w
-from distributed import Client, KilledWorker, LocalCluster, as_completed
+from distributed import Client, Future, KilledWorker, LocalCluster, as_completed
 from tqdm import tqdm
 
 from rig.campaign.design import Case, cases, grid_levels
@@ -64,6 +66,7 @@ from rig.tools.compare import Item, Result, RunMap, in_order, on_own_bus, run_an
 
 Keep = Literal["failed", "all", "none"]
 CONNECT_TIMEOUT = 5.0  # [s] to reach a scheduler given by address: an unreachable one is an error, not a hang
+POLL_S = 0.05  # [s] between looks for a finished case (and for Ctrl-C) while none is ready
 
 
 class Tally(NamedTuple):
@@ -237,7 +240,7 @@ def _on_cluster(
     its item's `failed` result; a task the cluster dropped is a ClusterLost."""
     futures = client.map(task, items, pure=False)
     item_of = dict(zip((f.key for f in futures), items, strict=True))
-    for future in as_completed(futures):
+    for future in _completed(client, futures):
         item = item_of[future.key]
         try:
             result = future.result()
@@ -248,6 +251,36 @@ def _on_cluster(
                 raise ClusterLost(f"the cluster dropped a task ({type(e).__name__}: {e})") from None
             result = failed(item, f"{type(e).__name__}: {e}")
         yield item, result
+
+
+def _completed(client: Client, futures: list[Future]) -> Iterator[Future]:
+    """The futures as they finish. Ctrl-C (SIGINT) is taken between them, not inside a call into
+    the client: a KeyboardInterrupt raised in the middle of distributed's `sync` leaves a tornado
+    callback that logs a traceback, and the cluster is torn down mid-call. Here the first SIGINT
+    cancels what has not finished and raises KeyboardInterrupt from this loop; a second one, while
+    that happens, interrupts at once."""
+    finished = as_completed(futures)
+    interrupted = threading.Event()
+    main = threading.current_thread() is threading.main_thread()  # signal handlers: main thread only
+    previous = signal.signal(signal.SIGINT, lambda *_: _interrupt_twice(interrupted)) if main else None
+    try:
+        while not finished.is_empty():
+            if interrupted.is_set():
+                client.cancel(futures)
+                raise KeyboardInterrupt
+            if finished.has_ready():
+                yield next(finished)
+            else:
+                interrupted.wait(POLL_S)
+    finally:
+        if main:
+            signal.signal(signal.SIGINT, previous)
+
+
+def _interrupt_twice(interrupted: threading.Event) -> None:
+    if interrupted.is_set():
+        raise KeyboardInterrupt
+    interrupted.set()
 
 
 @contextmanager
