@@ -355,6 +355,27 @@ def test_a_lane_never_lowers_its_rollover():
     assert rollovers == sorted(rollovers) and len(source.data["t"]) == rollovers[-1] >= 10.0 * 99
 
 
+def test_the_top_view_frames_the_path_and_seldom_moves():
+    """The top view's frame holds the path and the robot, at equal scales, and is kept while they
+    fit it well (an auto-ranged view gets new tick labels, so a new layout, at every update): a
+    robot driving off at 1 m/s for 40 s, its path over a window and a half, reframed a few times."""
+    from bokeh.models import ColumnDataSource
+
+    from rig.dashboard.robot import ASPECT, RobotPicture
+    from rig.dashboard.signals import RunSetup
+
+    robot, setup, frames = RobotPicture(ColumnDataSource({"x": [], "y": []})), RunSetup(), []
+    xr, yr = robot.top_view.x_range, robot.top_view.y_range
+    for tick in range(400):  # ten updates a second
+        x = tick / 10
+        path = (max(x - 15.0, 0.0), x, -0.01 * x, 0.0)
+        robot.show({"t": x, "x": x, "y": -0.01 * x}, setup, path)
+        assert xr.start < path[0] and path[1] < xr.end and yr.start < path[2] and path[3] < yr.end, tick
+        assert (xr.end - xr.start) / (yr.end - yr.start) == pytest.approx(ASPECT), "equal scales"
+        frames.append((xr.start, xr.end, yr.start, yr.end))
+    assert 1 < len(set(frames)) <= 10, "reframed as the robot drives off, not at every update"
+
+
 def test_bad_input_is_one_line_naming_it(record, tmp_path):
     def wiprig(*args: str) -> subprocess.CompletedProcess:
         return subprocess.run([sys.executable, "-m", "rig.cli", "dashboard", *args], capture_output=True, text=True,
@@ -393,4 +414,5 @@ def test_the_dashboard_bench_reads_the_lag_in_a_real_browser(browser):
     ]
     assert r["plant_rows_in_order"] and r["plant_rows_held"] <= r["plant_rows_bound"], r
     assert r["rig_alone"]["seconds"] > 0 and r["memory_end"]["browser_heap_mb"] > 0
+    assert r["browser_alone"]["updates_per_s"] > 0 and r["browser_alone"]["cpu_per_update_ms"] > 0, r
     assert r["console_errors"] == []

@@ -10,7 +10,9 @@ rig's time now (its newest sample, plus the wall time since it came) minus the n
 the page's plots hold is one reading of the lag. The readings come in two halves: the page
 alone, then beside a second tab throttled 20 times (a slow machine's tab) once a third tab was
 opened and closed. Reported: the lag's p50, p99 and maximum in each half and over all; the
-rig's real-time factor and lateness p99 (its `timing`) in each half; the page's JavaScript heap
+rig's real-time factor and lateness p99 (its `timing`) in each half; how many updates the page
+alone got a second and the CPU its tab took per update (the browser's renderer processes' CPU
+time: what the page costs, whatever else the machine runs, docs/dashboard.md); the page's JavaScript heap
 and the dashboard's resident memory at the start and the end of the readings, and how many
 rows the browser's copy of the plant source holds at the end (and that they are in time
 order: the page's stall after rollover, docs/dashboard.md).
@@ -36,7 +38,15 @@ from typing import Any
 import numpy as np
 
 from rig.dashboard.page import DEFAULT_WINDOW, TICK_MS
-from rig.dashboard.probe import PageProbe, PlantFeed, WiprigProcess, browser, free_port, measure_lag
+from rig.dashboard.probe import (
+    PageProbe,
+    PlantFeed,
+    WiprigProcess,
+    browser,
+    free_port,
+    measure_lag,
+    renderer_cpu_s,
+)
 from rig.errors import BenchError
 from rig.tools.bench import machine, target_lines
 
@@ -114,9 +124,10 @@ def run_dashboard_bench(plan: DashboardPlan, log: Any = lambda m: None) -> dict[
         memory_start = {"browser_heap_mb": page.heap_bytes() / 1e6, "server_rss_mb": rss_mb(server)}
 
         log(f"reading the lag for {plan.measure_s / 2:g} s, the page alone")
-        first = len(feed.timing)
+        first, cpu, updates = len(feed.timing), renderer_cpu_s(b), page.updates()
         alone = measure_lag(page, feed, plan.measure_s / 2)
         timing_alone = feed.timing[first:]
+        cpu, updates = renderer_cpu_s(b) - cpu, page.updates() - updates
         PageProbe(b, url).page.close()  # a tab opened and closed
         slow = PageProbe(b, url)
         slow.throttle(SLOW_TAB_THROTTLE)
@@ -141,6 +152,11 @@ def run_dashboard_bench(plan: DashboardPlan, log: Any = lambda m: None) -> dict[
         "lag_beside_slow_tab": lag_beside,
         "floor_s": TICK_MS / 1000 / 2,
         "lag_over_floor": lag["p50_s"] / (TICK_MS / 1000 / 2),
+        "browser_alone": {
+            "updates_per_s": updates / (plan.measure_s / 2),
+            "cpu_per_update_ms": 1000 * cpu / updates if updates else None,
+            "cpu_share": cpu / (plan.measure_s / 2),
+        },
         "rig_alone": rig_timing(timing_alone),
         "rig_beside_slow_tab": rig_timing(timing_beside),
         "memory_start": memory_start,
@@ -179,6 +195,13 @@ def dashboard_table(r: dict[str, Any]) -> str:
             f"{t['lateness_p99_us_median']:.0f} µs, max {t['lateness_p99_us_max']:.0f} µs over {t['seconds']} s"
         )
 
+    def browser_line(b: dict[str, Any]) -> str:
+        per_update = "-" if b["cpu_per_update_ms"] is None else f"{b['cpu_per_update_ms']:.0f} ms"
+        return (
+            f"  the page alone: {b['updates_per_s']:.1f} updates a second (of {1000 / TICK_MS:g}), "
+            f"the tab's CPU {per_update} an update, {100 * b['cpu_share']:.0f} % of a core"
+        )
+
     m0, m1 = r["memory_start"], r["memory_end"]
     memory = (
         f"  memory: browser heap {m0['browser_heap_mb']:.1f} -> {m1['browser_heap_mb']:.1f} MB, "
@@ -197,6 +220,7 @@ def dashboard_table(r: dict[str, Any]) -> str:
         lag_line("the page alone", r["lag_alone"]),
         lag_line(f"beside a tab {SLOW_TAB_THROTTLE}x slower", r["lag_beside_slow_tab"]),
         f"  floor (half the page's {TICK_MS} ms update period) {1000 * r['floor_s']:.0f} ms: p50 x{r['lag_over_floor']:.1f}",
+        browser_line(r["browser_alone"]),
         "  the rig (its timing key):",
         rig_line("while the page is alone", r["rig_alone"]),
         rig_line("beside the slow tab", r["rig_beside_slow_tab"]),

@@ -4,7 +4,8 @@ Every TICK_MS the page reads its feed (a live rig, or a replay) up to its time `
 rig's newest sample live; the time slider in a replay) and sends the browser only what
 changed, and only for the tab in view (the run, or the controller's internals): the rows
 that came since the last update, decimated on the server to about MAX_POINTS a window
-(`plots.Lane`), and the status line, the event log and the robot when they changed. The
+(`plots.Lane`), the status line and the robot when they changed, and the event log and the
+marks at most every EVENTS_PERIOD (what an update costs the browser: docs/dashboard.md). The
 browser's copies are bounded too (a source rolls over at a window's rows), so a tab left
 open for an hour holds a window, not the hour.
 
@@ -22,6 +23,7 @@ import time
 from collections.abc import Callable, Mapping
 from typing import Any
 
+import numpy as np
 from bokeh.document import Document
 from bokeh.layouts import column, row
 from bokeh.models import (
@@ -42,7 +44,7 @@ from bokeh.models import (
 from rig.dashboard.events import COLOURS, LOGGED, describe, kind
 from rig.dashboard.feed import MAX_WINDOW, Feed
 from rig.dashboard.plots import InternalsPlots, TimeAxis, TimePlots
-from rig.dashboard.robot import RobotPicture
+from rig.dashboard.robot import Extent, RobotPicture
 from rig.dashboard.signals import RunSetup
 from rig.dashboard.status import StatusLine
 
@@ -53,6 +55,8 @@ SPEEDS = (0.25, 1.0, 4.0)  # replay speeds offered
 RIG_COLUMNS = ("rig", "scenario", "controller", "mode", "state")
 RUN_TAB = 0  # the tabs: the run's (0), the controller's internals (1)
 NO_INTERNALS = "<i>none yet: the controller publishes them (controller/&lt;name&gt;) once it runs</i>"
+EVENTS_PERIOD = 1.0  # s: the event log and the marks are sent at most this often (and on a fresh start)
+PATH_STRIDE = 10  # the top view's frame is fitted to every 10th row of its path
 ACK_TIMEOUT = 2.0  # s without the browser's acknowledgement before the next update goes anyway
 ACK_JS = "ticks.tags = [ticks.data.sent[0]]"  # run by the browser once it has applied an update
 
@@ -77,6 +81,8 @@ class Page:
         self._picked: str | None = None
         self._rows: list[dict] = []  # the rig list as last sent
         self._log_key: tuple = ()  # the event log as last sent
+        self._events_at = -EVENTS_PERIOD  # when the events (log and marks) were last looked at
+        self._events_state = ""  # the rig's state then: its end is logged at once
         self._last_update = self._sent_at = time.monotonic()
         self._sent = 0  # updates sent; the browser acknowledges each one in `ticks.tags`
         self.ticks = ColumnDataSource({"sent": [0]}, name="ticks", tags=[0])
@@ -179,14 +185,27 @@ class Page:
         fresh = seen != self._seen or t_end < self._t_end or t_end - self._t_end > window
         self._feed, self._seen, self._t_end = feed, seen, t_end
         self.status.show(feed.status(t_end), feed.state)
-        events = feed.events.upto(t_end)
         if tab == RUN_TAB:
             self._show_run(feed, t_end, window, fresh)
-            self.plots.axis.show_events(events, t_end)
-            self._show_log(feed, events)
         else:
             self._show_internals(feed, t_end, window, fresh)
-            self.internals_axis.show_events(events, t_end)
+        self._show_events(feed, t_end, window, fresh)
+
+    def _show_events(self, feed: Feed, t_end: float, window: float, fresh: bool) -> None:
+        """The event log and the marks on the time axis, at most every EVENTS_PERIOD: on a loaded
+        machine a real-time controller's input goes stale and comes back twice a second, and a
+        new table and new marks at every update cost the browser more than the plots did. A
+        fresh start, and the rig's state changing (its end), are shown at once."""
+        now = time.monotonic()
+        if not fresh and feed.state == self._events_state and now - self._events_at < EVENTS_PERIOD:
+            return
+        self._events_at, self._events_state = now, feed.state
+        events = feed.events.upto(t_end)
+        if self.tabs.active == RUN_TAB:
+            self.plots.axis.show_events(events, t_end, window)
+            self._show_log(feed, events)
+        else:
+            self.internals_axis.show_events(events, t_end, window)
 
     def _pick(self, feeds: Mapping[str, Feed]) -> Feed | None:
         """The rig picked in the list: the one clicked, else the first running one, else the first."""
@@ -228,7 +247,17 @@ class Page:
         if commanding:
             self.plots.commanded.show(commanding[0], t_end, window, fresh)
         self.plots.axis.follow(t_end, window)
-        self.robot.show(feed.plant.latest(t_end), feed.setup)
+        self.robot.show(feed.plant.latest(t_end), feed.setup, self._path(feed, t_end, window))
+
+    @staticmethod
+    def _path(feed: Feed, t_end: float, window: float) -> Extent | None:
+        """The x, y extent of the path the top view shows (the plant source's rows: a window and a
+        half), from every PATH_STRIDE-th row."""
+        _, cols = feed.plant.read(t_from=t_end - 1.5 * window, t_to=t_end, stride=PATH_STRIDE)
+        x, y = cols["x"], cols["y"]
+        if not len(x) or not (np.isfinite(x).all() and np.isfinite(y).all()):
+            return None
+        return float(x.min()), float(x.max()), float(y.min()), float(y.max())
 
     def _show_log(self, feed: Feed, events: list[dict]) -> None:
         key = (id(feed.events), len(events), events[-1]["t"] if events else None)

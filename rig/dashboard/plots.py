@@ -10,6 +10,7 @@ column, label, colour), so what the page shows is read here in one place.
 
 from __future__ import annotations
 
+import html
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
@@ -17,7 +18,7 @@ from typing import Any
 
 import numpy as np
 from bokeh.layouts import column, row
-from bokeh.models import ColumnDataSource, DataRange1d, Legend, Range1d, Spacer
+from bokeh.models import ColumnDataSource, DataRange1d, Div, Range1d, Spacer
 from bokeh.models.layouts import Column
 from bokeh.plotting import figure
 
@@ -30,6 +31,7 @@ LEFT, RIGHT = "#1f77b4", "#ff7f0e"  # left and right wheel, in every plot
 SIGNAL, REFERENCE = "#1f77b4", "#555555"
 PLOT_HEIGHT, INTERNALS_HEIGHT = 150, 130
 INTERNALS_PER_ROW = 3
+MARKS_WINDOWS = 2  # the events marked on a time axis: those of the last two windows
 
 
 @dataclass(frozen=True)
@@ -142,9 +144,14 @@ class TimeAxis:
         self.x_range = Range1d(0.0, 10.0)
         self.marks = ColumnDataSource({"t": [], "colour": [], "name": []}, name=f"event-marks{suffix}")
         self.faults = ColumnDataSource({"start": [], "end": [], "fault": []}, name=f"fault-windows{suffix}")
-        self._shown: tuple[Any, ...] = ()
+        self._shown: tuple[Any, ...] = ()  # the marks as last sent
+        self._windows: dict[str, list[Any]] = {}  # the fault windows as last sent
 
-    def figure(self, y_label: str, height: int, name: str, min_span: float | None = None) -> figure:
+    def figure(
+        self, y_label: str, height: int, name: str, min_span: float | None = None, time_labels: bool = True
+    ) -> figure:
+        """A plot on this axis; with `time_labels` False, its time grid without the axis itself
+        (the plots above the bottom one of a stack: an axis is measured again at every paint)."""
         p = figure(
             height=height,
             x_range=self.x_range,
@@ -154,10 +161,13 @@ class TimeAxis:
             toolbar_location=None,
             name=name,
             min_border_left=70,
+            x_axis_location="below" if time_labels else None,
         )
         p.yaxis.axis_label = y_label
         p.yaxis.axis_label_text_font_size = "11px"
-        p.xaxis.major_label_text_font_size = p.yaxis.major_label_text_font_size = "10px"
+        p.yaxis.major_label_text_font_size = "10px"
+        if time_labels:
+            p.xaxis.major_label_text_font_size = "10px"
         p.vstrip(x0="start", x1="end", source=self.faults, fill_color=COLOURS["fault"], fill_alpha=0.12, line_alpha=0)
         p.vspan(x="t", source=self.marks, line_color="colour", line_width=1.2, line_alpha=0.8)
         return p
@@ -168,19 +178,22 @@ class TimeAxis:
         if (start, start + window) != (self.x_range.start, self.x_range.end):
             self.x_range.update(start=start, end=start + window)
 
-    def show_events(self, events: Sequence[Mapping[str, Any]], t_end: float) -> None:
+    def show_events(self, events: Sequence[Mapping[str, Any]], t_end: float, window: float) -> None:
+        """Every fault's window, and the marks of the last MARKS_WINDOWS windows: each plot draws
+        every mark it is sent at every paint, and a page sends the marks at most once a second."""
         windows = fault_windows(events, t_end)
-        marked = [e for e in events if kind(e) in MARKED]
-        shown = (len(marked), marked[-1]["t"] if marked else None, windows["end"])
-        if shown == self._shown:
-            return
-        self._shown = shown
-        self.marks.data = {
-            "t": [e["t"] for e in marked],
-            "colour": [COLOURS[kind(e)] for e in marked],
-            "name": [e["name"] for e in marked],
-        }
-        self.faults.data = windows
+        marked = [e for e in events if kind(e) in MARKED and e["t"] >= t_end - MARKS_WINDOWS * window]
+        shown = (len(marked), marked[-1]["t"] if marked else None)
+        if shown != self._shown:
+            self._shown = shown
+            self.marks.data = {
+                "t": [e["t"] for e in marked],
+                "colour": [COLOURS[kind(e)] for e in marked],
+                "name": [e["name"] for e in marked],
+            }
+        if windows != self._windows:
+            self._windows = windows
+            self.faults.data = windows
 
 
 class TimePlots:
@@ -199,30 +212,38 @@ class TimePlots:
         self.figures = {plot.name: self._draw(plot) for plot in PLOTS}
         self.figures["bus"].xaxis.axis_label = "simulated time [s]"
         self.figures["friction"].line(x=[-1e9, 1e9], y=[1.0, 1.0], color="#2ca02c", line_dash="dotted")
-        self.layout = column(*self.figures.values(), sizing_mode="stretch_width")
+        self.key = Div(text=key_html(), sizing_mode="stretch_width", name="plot-key")
+        self.layout = column(self.key, *self.figures.values(), sizing_mode="stretch_width")
 
     def _draw(self, plot: Plot) -> figure:
-        p = self.axis.figure(plot.y_label, PLOT_HEIGHT, f"plot-{plot.name}", plot.min_span)
-        p.add_layout(
-            Legend(
-                location="top_left",
-                orientation="horizontal",
-                label_text_font_size="10px",
-                background_fill_alpha=0.6,
-                padding=2,
-                spacing=8,
-                margin=2,
-            )
+        p = self.axis.figure(
+            plot.y_label, PLOT_HEIGHT, f"plot-{plot.name}", plot.min_span, time_labels=plot is PLOTS[-1]
         )
-        lines = plot.lines + (COMMANDED if plot.name == "torque" else ())
-        for line in lines:
+        for line in lines_of(plot):
             source = self.sources["commanded" if line in COMMANDED else plot.source]
-            style = {"color": line.colour, "line_dash": line.dash, "line_width": 1.5, "legend_label": line.label}
+            style = {"color": line.colour, "line_dash": line.dash, "line_width": 1.5}
             if plot.step:
                 p.step("t", line.column, source=source, mode="before", **style)
             else:
                 p.line("t", line.column, source=source, **style)
         return p
+
+
+def lines_of(plot: Plot) -> tuple[Line, ...]:
+    return plot.lines + (COMMANDED if plot.name == "torque" else ())
+
+
+def key_html() -> str:
+    """What each plot's lines are, as a static line of HTML above the plots, drawn once: a Bokeh
+    legend on each plot is measured again at every paint (docs/dashboard.md)."""
+
+    def sample(line: Line) -> str:
+        stroke = f"border-top:2px {line.dash} {line.colour}"  # Bokeh's dash names are CSS border styles
+        swatch = f"<span style='display:inline-block;width:20px;vertical-align:middle;{stroke}'></span>"
+        return f"<span style='white-space:nowrap'>{swatch} {html.escape(line.label)}</span>"
+
+    groups = [f"<b>{plot.name}</b> " + " &ensp;".join(sample(line) for line in lines_of(plot)) for plot in PLOTS]
+    return "<div style='font-size:11px;line-height:17px;color:#333'>" + " &emsp; ".join(groups) + "</div>"
 
 
 class InternalsPlots:

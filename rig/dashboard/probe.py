@@ -131,6 +131,17 @@ def browser(chromium: Path = CHROMIUM) -> Iterator[Any]:
             b.close()
 
 
+def renderer_cpu_s(browser: Any) -> float:
+    """The CPU time [s] the browser's renderer processes (its tabs) have used so far (Chromium's
+    DevTools protocol): with one tab open, what that tab costs, whatever else the machine runs."""
+    cdp = browser.new_browser_cdp_session()
+    try:
+        processes = cdp.send("SystemInfo.getProcessInfo")["processInfo"]
+    finally:
+        cdp.detach()
+    return sum(p["cpuTime"] for p in processes if p["type"] == "renderer")
+
+
 class PageProbe:
     """A browser tab on the dashboard, reading the page's data sources as the browser has them."""
 
@@ -156,6 +167,11 @@ class PageProbe:
         return self.page.evaluate(
             "() => { const t = Bokeh.documents[0].get_model_by_name('plant').data.t; return t.length ? t[t.length - 1] : null }"
         )
+
+    def updates(self) -> int:
+        """How many updates the page's server has sent this tab (it sends one once the tab has
+        applied the one before: rig.dashboard.page's flow control)."""
+        return int(self.page.evaluate("() => Bokeh.documents[0].get_model_by_name('ticks').data.sent[0]"))
 
     def heap_bytes(self) -> int:
         """The tab's JavaScript heap in use, after a garbage collection (Chromium's DevTools protocol)."""

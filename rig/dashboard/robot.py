@@ -26,6 +26,15 @@ from rig.dashboard.signals import DEG, RunSetup
 BODY, WHEEL, GROUND = "#1f77b4", "#333333", "#8c6d31"
 SIDE_FRAME = (380, 300)  # px; the side view's data ranges keep these proportions (equal scales)
 SPOKES = 4
+ASPECT = SIDE_FRAME[0] / SIDE_FRAME[1]  # the top view's width over its height, in metres as in pixels
+TOP_USE, TOP_FILL = 0.7, 0.2  # a new top frame: the path spans 70 % of it; kept while it spans 20 % or more
+Extent = tuple[float, float, float, float]  # x_min, x_max, y_min, y_max [m]
+
+
+def round_up(x: float) -> float:
+    """The next of 1, 2, 5 times a power of ten at or above x (x > 0): round frame sizes."""
+    decade = 10 ** math.floor(math.log10(x))
+    return next(m * decade for m in (1, 2, 5, 10) if m * decade >= x * (1 - 1e-9))
 
 
 class RobotPicture:
@@ -52,8 +61,9 @@ class RobotPicture:
             toolbar_location=None,
             title="side view",
             name="robot-side-view",
+            x_axis_location=None,  # no axes: each would be measured again at every paint
+            y_axis_location=None,
         )
-        p.axis.visible = False
         p.grid.visible = False
         p.segment(x0=-1e3, y0=0, x1=1e3, y1=0, color=GROUND, line_width=2)
         p.circle("axle_x", "axle_y", radius="r", source=self.side, fill_color="#dddddd", line_color=WHEEL, line_width=3)
@@ -77,7 +87,8 @@ class RobotPicture:
         p = figure(
             frame_width=SIDE_FRAME[0],
             frame_height=SIDE_FRAME[1],
-            match_aspect=True,
+            x_range=Range1d(-1, 1),
+            y_range=Range1d(-1, 1),
             tools="",
             toolbar_location=None,
             title="top view: path over the window, heading",
@@ -88,14 +99,33 @@ class RobotPicture:
         p.patches("xs", "ys", source=self.top, fill_color="colour", line_color="colour", fill_alpha=0.85)
         return p
 
-    def show(self, sample: Mapping[str, float] | None, setup: RunSetup) -> None:
-        """Draw the robot as in `sample` (a plant row: t, x, y, theta, alpha, phi_L, phi_R)."""
+    def show(self, sample: Mapping[str, float] | None, setup: RunSetup, path: Extent | None = None) -> None:
+        """Draw the robot as in `sample` (a plant row: t, x, y, theta, alpha, phi_L, phi_R), the
+        top view framing `path` (the x, y extent of the path it shows) and the robot."""
         if setup is not self._setup:
             self._setup = setup
             self._fit(setup)
         s = dict.fromkeys(("t", "x", "y", "theta", "alpha", "phi_L", "phi_R"), 0.0) | dict(sample or {})
         self._draw_side(s, setup)
+        self._frame_top(path or (s["x"], s["x"], s["y"], s["y"]), setup)
         self._draw_top(s, setup)
+
+    def _frame_top(self, path: Extent, setup: RunSetup) -> None:
+        """The top view's ranges: kept while the path is well inside them and fills a good part of
+        them, else a new frame around it, its size a round number of metres. Ranges that follow the
+        path at every update (auto-ranging) change the axes' tick labels at every update, and the
+        browser measures the axes and lays the view out again each time."""
+        x0, x1, y0, y1 = path
+        pad = setup.track + 2 * setup.r_wheel  # the robot's own size around the path
+        x0, x1, y0, y1 = x0 - pad, x1 + pad, y0 - pad, y1 + pad
+        xr, yr = self.top_view.x_range, self.top_view.y_range
+        inside = xr.start <= x0 and x1 <= xr.end and yr.start <= y0 and y1 <= yr.end
+        if inside and max(x1 - x0, (y1 - y0) * ASPECT) > TOP_FILL * (xr.end - xr.start):
+            return
+        half = round_up(max(x1 - x0, (y1 - y0) * ASPECT) / 2 / TOP_USE)
+        cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
+        xr.update(start=cx - half, end=cx + half)
+        yr.update(start=cy - half / ASPECT, end=cy + half / ASPECT)
 
     def _fit(self, setup: RunSetup) -> None:
         """Side view ranges for this robot's size, with equal scales on both axes."""

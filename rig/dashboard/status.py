@@ -38,8 +38,9 @@ class StatusLine:
             background_fill_color="#f4f6f8",
             outline_line_color=None,
             name="status-line",
+            x_axis_location=None,  # no axes: each would be measured again at every paint
+            y_axis_location=None,
         )
-        p.axis.visible = False
         p.grid.visible = False
         common = {"source": self.source, "text_baseline": "middle"}
         p.text(0, 0.5, text="label", x_offset="at", text_color=GREY, text_font_size="13px", **common)
