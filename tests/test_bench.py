@@ -62,6 +62,33 @@ def test_realtime_figures(bench):
     assert isinstance(floor["overruns_worst"], int) and 0 <= floor["overruns"] <= floor["overruns_worst"]
 
 
+@pytest.mark.parametrize("key", ["realtime_no_telemetry", "realtime_no_controller", "realtime_rt", "realtime_floor_rt"])
+def test_realtime_variants_and_their_longest_steps(bench, key):
+    """Each variant measured like E; the rig's variants list their longest steps, longest first,
+    and the sampled one ("no controller") names what ran in them where its watcher saw it."""
+    v = bench[key]
+    assert v["steps"] == v["steps_expected"] == round(QUICK.realtime_s / 0.001)
+    assert 0 <= v["p50_us"] <= v["p99_us"] <= v["max_us"] and 0 <= v["overruns"] <= v["overruns_worst"]
+    if key.endswith("floor_rt"):
+        return
+    longest = v["longest"]
+    assert 0 < len(longest) <= 5
+    assert [e["duration_us"] for e in longest] == sorted((e["duration_us"] for e in longest), reverse=True)
+    for e in longest:
+        assert 0 <= e["step"] < v["steps"] and e["repeat"] in range(1, QUICK.repeats + 1)
+        assert e["duration_us"] > 0 and e["cpu_us"] >= 0 and isinstance(e["ran"], dict)
+        assert key == "realtime_no_controller" or not e["ran"], "only that variant is sampled"
+
+
+def test_rt_reports_what_the_machine_granted(bench):
+    for report in bench["realtime_hygiene"].values():
+        assert set(report["granted"]) | set(report["refused"]) >= {"priority", "affinity", "lock_memory", "freeze_gc"}
+        assert not set(report["granted"]) & set(report["refused"])
+    assert {"rig", "floor"} == set(bench["realtime_hygiene"])
+    for ratio in ("realtime_vs_floor", "realtime_rt_vs_floor_rt", "realtime_controller_share"):
+        assert positive(bench[ratio]), ratio
+
+
 def test_scale_has_increasing_durations_and_real_figures(bench):
     scale = bench["scale"]
     assert [e["sim_s"] for e in scale] == list(QUICK.scale_s)
@@ -80,7 +107,17 @@ def test_machine_and_targets(bench):
     m = bench["machine"]
     assert m["cores"] >= 1 and m["python"].count(".") == 2 and m["fmpy"] and m["python_can"]
     names = [t["name"] for t in bench["targets"]]
-    assert len(names) == 10 and len(set(names)) == 10
+    assert len(names) == 12 and len(set(names)) == 12
     for t in bench["targets"]:
         assert t["pass"] in (True, False, None) and isinstance(t["target"], str)
         assert (t["pass"] is None) == (t["value"] is None), t
+
+
+def test_the_realtime_section_alone(plant_fmu2):
+    """`wiprig bench --realtime`: E and E0 and their variants only, with E's targets."""
+    r = bench_json("--realtime", "--repeats", "1", "--realtime-seconds", "0.5")
+    assert "rig_rtf" not in r and "scale" not in r
+    assert r["realtime"]["steps"] == r["realtime_floor_rt"]["steps"] == 500
+    assert r["spread"]["realtime.p99_us"]["runs"] == 1
+    names = [t["name"] for t in r["targets"]]
+    assert len(names) == 6 and all(n.startswith("E") for n in names)

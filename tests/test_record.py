@@ -481,13 +481,28 @@ def assert_whole_lines(path: Path) -> list[list[str]]:
 TOO_LARGE = os.strerror(errno.EFBIG)  # "File too large": EFBIG's text, as ENOSPC's is "No space left on device"
 
 
-def test_a_disk_that_fills_mid_run_ends_it_with_an_error_and_readable_files(tmp_path: Path, plant_fmu2: Path) -> None:
+@pytest.mark.parametrize("mode", ["lockstep", "realtime"])
+def test_a_disk_that_fills_mid_run_ends_it_with_an_error_and_readable_files(
+    tmp_path: Path, plant_fmu2: Path, mode: str
+) -> None:
     """plant.csv (about 140 bytes a row) reaches 250 kB first, at its second write of 1000 rows:
     the run ends there with status error, the CLI exits 4 naming the file and the reason, and
-    every file is readable to its end."""
+    every file is readable to its end. In real time the write fails on the record's writer thread
+    and the loop raises it at its next step."""
     folder = tmp_path / "full"
     done = limited(
-        LIMITED, "250000", "run", "default", "--duration", "5", "--out", str(folder), "--no-telemetry", "--quiet"
+        LIMITED,
+        "250000",
+        "run",
+        "default",
+        "--duration",
+        "5",
+        "--mode",
+        mode,
+        "--out",
+        str(folder),
+        "--no-telemetry",
+        "--quiet",
     )
     assert done.returncode == 4, done.stderr
     error = f"record: {folder / 'plant.csv'} could not be written: {TOO_LARGE}"

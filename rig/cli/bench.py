@@ -1,6 +1,7 @@
 """`wiprig bench`: the rig's speed beside plain fmpy, side by side in one run (rig.tools.bench); with
 `--campaign`, the campaign engine's instead (rig.campaign.bench); with `--dashboard`, how far the
-dashboard's page is behind a real-time rig (rig.dashboard.bench)."""
+dashboard's page is behind a real-time rig (rig.dashboard.bench); with `--realtime`, only the
+real-time figures E and E0 (rig.tools.bench_realtime)."""
 
 from __future__ import annotations
 
@@ -9,10 +10,10 @@ import json
 import sys
 from dataclasses import replace
 
-from rig.cli.options import positive_int
+from rig.cli.options import positive_float, positive_int
 from rig.errors import BenchError
 from rig.tools import bench
-from rig.tools.bench import FULL, QUICK, missed, run_bench, table
+from rig.tools.bench import FULL, QUICK, missed, realtime_table, run_bench, run_realtime_bench, table
 
 
 def _cli(args: argparse.Namespace) -> int:
@@ -25,7 +26,10 @@ def _cli(args: argparse.Namespace) -> int:
 
         plan, run, tabulate = DASHBOARD_QUICK if args.quick else DASHBOARD_FULL, run_dashboard_bench, dashboard_table
     else:
-        plan, run, tabulate = QUICK if args.quick else FULL, run_bench, table
+        plan = QUICK if args.quick else FULL
+        run, tabulate = (run_realtime_bench, realtime_table) if args.realtime else (run_bench, table)
+        if args.realtime_seconds is not None:
+            plan = replace(plan, realtime_s=args.realtime_seconds)
         if args.scale_repeats is not None:
             plan = replace(plan, scale_repeats=args.scale_repeats)
     if args.repeats is not None:
@@ -49,7 +53,19 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--check", action="store_true", help="exit 1 if a target is missed")
     p.add_argument("--repeats", type=positive_int, help="repeats of A to E (default 5, --quick 2)")
     p.add_argument("--scale-repeats", type=positive_int, help="repeats of each F run (default 1)")
+    p.add_argument(
+        "--realtime-seconds",
+        type=positive_float,
+        help="wall-clock seconds of each E and E0 run (default 10, --quick 1)",
+    )
     section = p.add_mutually_exclusive_group()
+    section.add_argument(
+        "--realtime",
+        action="store_true",
+        help="instead: only the real-time figures, E (with and without telemetry, the controller, --rt) and "
+        "E0 (with and without --rt), and the longest steps with what ran in them (rig.tools.bench_realtime; "
+        "--quick, --json, --check, --repeats and --realtime-seconds apply)",
+    )
     section.add_argument(
         "--campaign",
         action="store_true",

@@ -34,13 +34,20 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     r.add_argument("--seed", type=int)
     r.add_argument("--out", type=Path, help="record folder (default: runs/<time>-<scenario>/)")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
+    r.add_argument(
+        "--rt",
+        action="store_true",
+        help="real-time hygiene for a realtime run: SCHED_FIFO, CPU affinity, locked memory, no garbage "
+        "collection, absolute-deadline sleeps (the scenario's [rig] realtime table, or its defaults); "
+        "what the machine refuses is reported, not fatal (docs/realtime.md)",
+    )
     add_telemetry_arguments(r)
     r.set_defaults(func=_run)
 
 
 def _run(args: argparse.Namespace) -> int:
     from rig.loop.run import run_scenario
-    from rig.scenario import load_scenario, scenario_warnings, with_faults
+    from rig.scenario import load_scenario, scenario_warnings, with_faults, with_realtime
 
     overrides = [*args.set, *bus_overrides(args)]
     for flag, key in (
@@ -55,6 +62,8 @@ def _run(args: argparse.Namespace) -> int:
     if args.no_telemetry:
         overrides.append("rig.telemetry=false")
     scenario = with_faults(load_scenario(args.scenario, overrides), args.fault)
+    if args.rt:
+        scenario = with_realtime(scenario)
     for warning in scenario_warnings(scenario):
         print(f"wiprig run: warning: {warning}", file=sys.stderr)
     result = run_scenario(
@@ -125,6 +134,12 @@ def summary_text(s: dict) -> str:
             f"  lateness p50 {rt['p50_us']:.0f} us, p99 {rt['p99_us']:.0f} us, max {rt['max_us']:.0f} us; "
             f"overruns {rt['overruns']} of {rt['steps']} steps"
         )
+        if rt.get("hygiene"):
+            refused = rt["hygiene"]["refused"]
+            lines.append(
+                f"  real-time hygiene: granted {', '.join(rt['hygiene']['granted']) or 'nothing'}"
+                + (f"; refused {', '.join(refused)}" if refused else "")
+            )
     lines += _safe_state_lines(s)
     lines += _fault_lines(s.get("faults") or {})
     return "\n".join(lines)

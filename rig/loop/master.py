@@ -24,6 +24,12 @@ late is an overrun, handled by the scenario's policy:
   steps);
 - `re-anchor`: the deadlines restart from now (the step rate is kept,
   simulated time falls behind the wall clock by the overrun).
+
+A real-time run keeps its block work off the step (the record's writes go to a writer thread,
+rig.record.worker; the metrics fold preallocated arrays), times every step
+(rig.loop.step_probe: summary.json's `realtime.step` names the longest) and, when the
+scenario asks (`[rig] realtime`, `--rt`), applies the real-time hygiene of rig.loop.hygiene
+around the loop. docs/realtime.md says what each does and what was measured.
 """
 
 from __future__ import annotations
@@ -34,11 +40,9 @@ import math
 import threading
 import time
 from collections import Counter
-from dataclasses import dataclass, field
 from typing import Any, TypeVar
 
 import can
-import numpy as np
 from tqdm import tqdm
 
 from can_dbc.codec import rig_database
@@ -47,6 +51,9 @@ from rig.devices.base import Device, Drive, Imu
 from rig.devices.profiles import build_drives
 from rig.devices.xsens import CHANNELS, XsensMTi
 from rig.faults import FaultInjector
+from rig.loop.hygiene import RealtimeHygiene
+from rig.loop.pacing import Lateness
+from rig.loop.step_probe import StepProbe
 from rig.plant.fmu import INPUTS, Plant
 from rig.record.metrics import Metrics
 from rig.record.writer import RunRecord
@@ -64,41 +71,14 @@ class BusLost(RuntimeError):
     """The bus went away mid-run; the record is closed with status `bus_lost`."""
 
 
-@dataclass
-class Lateness:
-    """Per-step lateness of the real-time loop [s]."""
-
-    values: list[float] = field(default_factory=list)
-    overruns: int = 0
-    skipped_steps: int = 0
-
-    def percentiles(self, last: int | None = None) -> dict[str, float]:
-        """p50, p99 and maximum [us] of the whole run, or of its `last` steps (the timing key's
-        period); zeros before the first step."""
-        a = np.asarray(self.values[-last:] if last else self.values) if self.values else np.zeros(1)
-        return {
-            "p50_us": float(np.percentile(a, 50) * 1e6),
-            "p99_us": float(np.percentile(a, 99) * 1e6),
-            "max_us": float(a.max() * 1e6),
-        }
-
-    def summary(self, step: float) -> dict[str, Any]:
-        return {
-            "steps": len(self.values),
-            **self.percentiles(),
-            "overruns": self.overruns,
-            "skipped_steps": self.skipped_steps,
-            "step_us": step * 1e6,
-        }
-
-
 class Master:
     """One run of a scenario: the plant, two drives and an IMU on `bus`, and the run record.
 
     `node` is an in-process controller on its own bus (the virtual bus or any
     other): lockstep calls its `service` synchronously, real-time runs it in a
     thread. Without a node the rig serves whatever is on the bus (another
-    process, or real hardware).
+    process, or real hardware). `sample_steps` has the real-time loop's step probe name what
+    ran in its long steps (the bench's instrument).
     """
 
     def __init__(
@@ -109,6 +89,7 @@ class Master:
         node: ControllerNode | None = None,
         telemetry: Any = None,
         progress: bool = False,
+        sample_steps: bool = False,
     ) -> None:
         self.s = scenario
         self.bus = bus
@@ -164,6 +145,8 @@ class Master:
         self._heard_controller = False  # lockstep, controller in another process: its first frame seen
         self.stop_signal: int | None = None  # set by a signal handler: the loop stops at the next step
         self.lateness = Lateness()
+        self.steps = StepProbe(0 if self.lockstep else self.n_steps, sample=sample_steps and not self.lockstep)
+        self.hygiene = RealtimeHygiene(None if self.lockstep else scenario.rig.realtime)
         self._output_names = (*self.plant.real_outputs, *self.plant.bool_outputs)
         self.columns = [*INPUTS, *self._output_names]
         self._y = self._read_outputs()
@@ -266,27 +249,33 @@ class Master:
             )
             thread.start()
             self._node_thread = (thread, stop)
-        anchor, k_anchor, k = time.perf_counter(), 0, 0
-        while k < self.n_steps:
-            self._stop_if_asked()
-            deadline = anchor + (k - k_anchor) * self.dt
-            sleep_until(deadline)
-            late = time.perf_counter() - deadline
-            self.lateness.values.append(late)
-            h, advance = self.dt, 1
-            if late > self.dt:
-                self.lateness.overruns += 1
-                missed = int(late / self.dt)
-                if policy == "skip":
-                    advance = min(1 + missed, self.n_steps - k)
-                    h = advance * self.dt
-                    self.lateness.skipped_steps += advance - 1
-                elif policy == "re-anchor":
-                    anchor, k_anchor = time.perf_counter(), k
-            self._step(k, self.plant.time, h)
-            k += advance
-            if k % 1000 < advance:
-                bar.update(1000)
+        # the hygiene after the controller's and the probe's threads have started: they keep the
+        # normal policy and CPUs (a thread inherits its creator's)
+        with self.steps, self.hygiene:
+            pace, probe = self.hygiene.pace, self.steps
+            anchor, k_anchor, k = time.perf_counter(), 0, 0
+            while k < self.n_steps:
+                self._stop_if_asked()
+                deadline = anchor + (k - k_anchor) * self.dt
+                pace(deadline)
+                late = time.perf_counter() - deadline
+                self.lateness.values.append(late)
+                h, advance = self.dt, 1
+                if late > self.dt:
+                    self.lateness.overruns += 1
+                    missed = int(late / self.dt)
+                    if policy == "skip":
+                        advance = min(1 + missed, self.n_steps - k)
+                        h = advance * self.dt
+                        self.lateness.skipped_steps += advance - 1
+                    elif policy == "re-anchor":
+                        anchor, k_anchor = time.perf_counter(), k
+                probe.begin(self.plant.time)
+                self._step(k, self.plant.time, h)
+                probe.end()
+                k += advance
+                if k % 1000 < advance:
+                    bar.update(1000)
 
     # -- frames -----------------------------------------------------------------------------------
 
@@ -485,7 +474,11 @@ class Master:
                 "rearms": names["rearm"],
             }
         if not self.lockstep:
-            summary["realtime"] = self.lateness.summary(self.dt)
+            summary["realtime"] = {
+                **self.lateness.summary(self.dt),
+                "step": self.steps.summary(self.lateness.values),
+                "hygiene": self.hygiene.report(),
+            }
         return summary
 
 
@@ -504,13 +497,6 @@ def _tilt_step_torque(s: Scenario) -> tuple[float, float] | None:
     m11 = p.m_body + p.m_chassis + 2 * p.m_wheel + 2 * p.I_wheel / p.r_wheel**2
     delta0 = m11 * (p.I_body_pitch + p.m_body * p.l_com**2) - (p.m_body * p.l_com) ** 2
     return step.t, 2 * step.alpha * delta0 / (m11 * TILT_STEP_PULSE**2)
-
-
-def sleep_until(deadline: float) -> None:
-    """Sleep most of the way, then spin: time.sleep alone overshoots by ~50-100 us."""
-    while (remaining := deadline - time.perf_counter()) > 0:
-        if remaining > 3e-4:
-            time.sleep(remaining - 2e-4)
 
 
 def _imu_channels(gyro: float, acc: float, euler_deg: float) -> dict[str, float]:

@@ -80,13 +80,15 @@ def run_scenario(
     rig_id: str | None = None,
     on_start: Any = None,
     report: bool = True,
+    sample_steps: bool = False,
 ) -> RunResult:
     """Run `scenario`; `controller` "external" serves whatever node is on the bus.
 
     Telemetry (when the scenario's rig.telemetry is on) goes where `telemetry` says,
     by default an in-process Zenoh peer on loopback. `on_start(result)` is called
     once the telemetry endpoints are known, before the first step (the CLI prints them).
-    `report=False` leaves out report.png (most of a short run's wall time goes into the plot)."""
+    `report=False` leaves out report.png (most of a short run's wall time goes into the plot).
+    `sample_steps` names what ran in a real-time run's longest steps (rig.loop.step_probe)."""
     name = controller or scenario.controller.name
     folder = Path(out) if out else run_folder(scenario.name)
     claim_folder(folder)
@@ -107,7 +109,7 @@ def run_scenario(
         metrics = Metrics(bitrate=scenario.bus.bitrate, settling_time=SETTLING_TIME)
         if on_start is not None:
             on_start(RunResult(folder, {}, endpoints))
-        rig = Master(scenario, rig_bus, metrics, node=node, telemetry=tel, progress=progress)
+        rig = Master(scenario, rig_bus, metrics, node=node, telemetry=tel, progress=progress, sample_steps=sample_steps)
         stack.callback(rig.close)
         record = RunRecord(folder, scenario, rig.columns, metrics=metrics, report=report)
         if node is not None:

@@ -68,9 +68,11 @@ class Metrics:
     the settling time has no tracking figures: the summary gives them as None (null in
     summary.json), never as a 0 that reads like a perfect run.
 
-    Samples are buffered as tuples and folded into the figures a block at a time with numpy:
-    per sample that is one tuple append instead of a dozen Python float operations, at 1 kHz
-    plus every frame a large part of a lockstep step. Every reader folds first."""
+    Samples are written into preallocated arrays and folded into the figures a block at a time
+    with numpy: per sample that is one row assignment instead of a dozen Python float operations,
+    at 1 kHz plus every frame a large part of a lockstep step. The arrays are filled as the
+    samples come, so a fold is numpy on arrays (a fraction of a millisecond), not the conversion
+    of a thousand tuples that stalled a real-time step for milliseconds. Every reader folds first."""
 
     # Plant signals read by plant_step: FMU input and output names.
     SIGNALS = ("alpha", "theta", "v", "tau_L", "tau_R", "friction_use", "slipping", "fallen")
@@ -87,10 +89,14 @@ class Metrics:
         self.slip_events = 0
         self.slip_time = 0.0
         self._slipping = False
-        self._steps: list[tuple[float, ...]] = []  # (t, *SIGNALS, v_ref, theta_ref), not yet folded
-        # bus
-        self._frames: list[tuple[float, int, int]] = []  # (t, bits, ID or -1 for an error frame)
-        self._frame_t = 0.0
+        self._steps = np.empty((BLOCK, len(self.SIGNALS) + 3))  # rows (t, *SIGNALS, v_ref, theta_ref) not yet folded
+        self._n_steps = 0
+        # bus: frames not yet folded
+        self._frame_t = np.empty(BLOCK)
+        self._frame_bits = np.empty(BLOCK, dtype=np.int64)
+        self._frame_ids = np.empty(BLOCK, dtype=np.int64)  # -1 for an error frame
+        self._n_frames = 0
+        self._last_frame_t = 0.0
         self._window_index = 0
         self._window_bits = 0
         self._loads: list[float] = []  # closed windows
@@ -103,22 +109,21 @@ class Metrics:
 
     def plant_step(self, t: float, plant: Mapping[str, float], v_ref: float, theta_ref: float) -> None:
         """One plant sample: `plant` maps at least SIGNALS to values (booleans as bool or 0/1)."""
-        self._steps.append(
-            (
-                t,
-                plant["alpha"],
-                plant["theta"],
-                plant["v"],
-                plant["tau_L"],
-                plant["tau_R"],
-                plant["friction_use"],
-                plant["slipping"],
-                plant["fallen"],
-                v_ref,
-                theta_ref,
-            )
+        self._steps[self._n_steps] = (
+            t,
+            plant["alpha"],
+            plant["theta"],
+            plant["v"],
+            plant["tau_L"],
+            plant["tau_R"],
+            plant["friction_use"],
+            plant["slipping"],
+            plant["fallen"],
+            v_ref,
+            theta_ref,
         )
-        if len(self._steps) >= BLOCK:
+        self._n_steps += 1
+        if self._n_steps == BLOCK:
             self._fold_steps()
 
     def frame(
@@ -132,17 +137,19 @@ class Metrics:
     ) -> None:
         """One frame on the bus at time t (run time: simulated in lockstep). A frame earlier than
         the current window (out of order) counts in the current window."""
-        self._frames.append(
-            (t, _frame_bits(dlc, is_remote, is_error, is_extended_id), -1 if is_error else arbitration_id)
-        )
-        if len(self._frames) >= BLOCK:
+        n = self._n_frames
+        self._frame_t[n] = t
+        self._frame_bits[n] = _frame_bits(dlc, is_remote, is_error, is_extended_id)
+        self._frame_ids[n] = -1 if is_error else arbitration_id
+        self._n_frames = n + 1
+        if self._n_frames == BLOCK:
             self._fold_frames()
 
     def _fold_steps(self) -> None:
-        if not self._steps:
+        if not self._n_steps:
             return
-        a = np.array(self._steps, dtype=float)
-        self._steps.clear()
+        a = self._steps[: self._n_steps]
+        self._n_steps = 0
         t, alpha, theta, v, tau_L, tau_R, friction_use, slipping, fallen, v_ref, theta_ref = a.T
         # each sample's value over the time since the previous sample; the first sample has none
         dt = np.diff(t, prepend=t[0] if self._t is None else self._t)
@@ -162,10 +169,10 @@ class Metrics:
             self._fall_time = float(t[np.argmax(fallen != 0)])
 
     def _fold_frames(self) -> None:
-        if not self._frames:
+        n, self._n_frames = self._n_frames, 0
+        if not n:
             return
-        t, bits, ids = (np.array(c) for c in zip(*self._frames))
-        self._frames.clear()
+        t, bits, ids = self._frame_t[:n], self._frame_bits[:n], self._frame_ids[:n]
         # The nudge puts a frame at k * window (k * 0.1 is not exact in binary) in window k; a frame
         # earlier than the latest window seen counts in that window.
         index = np.maximum(np.floor(t / self.window + 1e-9).astype(np.int64), self._window_index)
@@ -177,7 +184,7 @@ class Metrics:
         self._window_bits = int(per_window[-1])
         self.bits += int(bits.sum())
         self._frame_count += len(t)
-        self._frame_t = max(self._frame_t, float(t.max()))
+        self._last_frame_t = max(self._last_frame_t, float(t.max()))
         errors = ids < 0
         self.error_frames += int(errors.sum())
         t, bits, ids = t[~errors], bits[~errors], ids[~errors]
@@ -208,7 +215,7 @@ class Metrics:
     @property
     def end_time(self) -> float:
         self._fold()
-        return max(self._t or 0.0, self._frame_t)
+        return max(self._t or 0.0, self._last_frame_t)
 
     def bus_load_series(self) -> tuple[np.ndarray, np.ndarray]:
         """(window start times [s], bus load per window [fraction of the bitrate]) for the windows

@@ -13,7 +13,9 @@
 plant.csv follows the FMI cross-check CSV conventions (comma separated, a
 header of variable names, Booleans as 0/1, floats at repr precision) and is
 flushed at least once per simulated second, events.jsonl at every event, so a
-crash or Ctrl-C leaves both readable up to the last second. Used as a context
+crash or Ctrl-C leaves both readable up to the last second. The block work (plant.csv
+blocks, controller.csv rows, the bus log) runs on a writer thread in real time and inline in
+lockstep (rig.record.worker): the same bytes either way. Used as a context
 manager, the record is closed (summary and report written, files closed) on
 any exit, with status "error" or "interrupted" when an exception ends the run.
 
@@ -60,6 +62,7 @@ from rig.errors import RecordError, RecordFolderInUse
 from rig.record.files import LineFile, cut_bus_log, replace_file, write_error
 from rig.record.metrics import Metrics
 from rig.record.report import write_report
+from rig.record.worker import RecordWorker
 from rig.scenario import Scenario, scenario_to_toml
 
 LOG_FORMATS = ("blf", "asc", "mf4")
@@ -95,7 +98,8 @@ def claim_folder(folder: Path) -> Path:
 
 class RunRecord:
     """Writes one run's folder. `columns` are the plant.csv columns after `time` (FMU
-    inputs then outputs, as the master passes their values to `plant_row`)."""
+    inputs then outputs, as the master passes their values to `plant_row`). `background`
+    puts the block writes on a writer thread (default: in real-time mode only)."""
 
     def __init__(
         self,
@@ -105,6 +109,7 @@ class RunRecord:
         log_format: str | None = None,
         metrics: Metrics | None = None,
         report: bool = True,
+        background: bool | None = None,
     ) -> None:
         log_format = log_format or scenario.bus.log_format
         if log_format not in LOG_FORMATS:
@@ -114,7 +119,8 @@ class RunRecord:
         self.metrics = metrics
         self.report = report  # report.png at the end (a batch of runs, e.g. the fault matrix, may skip it)
         self.columns = list(columns)
-        self._rows: list[list[float]] = []  # buffered rows, time first: one array per write
+        self._block = self._new_block()  # buffered rows, time first: one block per write
+        self._n = 0  # rows in the block
         self.rows = self.frames = self.events = 0
         self.sim_time: float | None = None
         self._flushed_at = 0.0
@@ -122,10 +128,11 @@ class RunRecord:
         self._started = time.monotonic()
         self._summary: dict[str, Any] | None = None
         self._bus_log_error: RecordError | None = None  # the failed write that ended the bus log
-        self._deferred: RecordError | None = None  # a controller.csv failure, raised at the next plant row
         self._close_problems: list[str] = []  # each file whose close failed, for close_error
+        self._worker = RecordWorker(scenario.rig.mode == "realtime" if background is None else background)
 
         with ExitStack() as files:  # on a failure here, what was opened is closed again
+            files.callback(self._worker.close)
             # The bus log first: its writer is the one that can be missing (mf4 needs asammdf).
             self.bus_log_path = self.folder / f"bus.{log_format}"
             try:
@@ -146,7 +153,7 @@ class RunRecord:
                 raise write_error(self.folder / "scenario.toml", e) from None
             self._csv = LineFile(self.folder / "plant.csv", ",".join(["time", *self.columns]) + "\n")
             files.callback(self._closing, self._csv.close)
-            files.callback(self._closing, self._write_rows)  # closing writes what is still buffered, first
+            files.callback(self._closing, self._write_rest)  # closing writes what is still buffered, first
             self._events = LineFile(self.folder / "events.jsonl")
             files.callback(self._closing, self._events.close)
             self._files = files.pop_all()
@@ -156,60 +163,84 @@ class RunRecord:
     # -- streaming -------------------------------------------------------------------------------
 
     def plant_row(self, t: float, values: Sequence[float]) -> None:
-        """One row (Booleans as 0/1). Rows are buffered and written at least once per simulated
+        """One row (Booleans as 0/1), once a step: it also hands the step's bus log objects to
+        the writer thread. Rows go into a preallocated block (one row assignment a step, no
+        conversion of a thousand lists at once) that is written at least once per simulated
         second: Arrow's C++ CSV writer formats floats (shortest round-trip, as repr) at a
-        quarter of the cost of Python's per-value repr, which at 1 kHz is a large part of a step."""
+        quarter of the cost of Python's per-value repr, and releases the GIL while it does."""
         if len(values) != len(self.columns):
             raise ValueError(f"plant_row: {len(values)} values for {len(self.columns)} columns")
-        if self._deferred is not None:  # controller.csv failed (maybe in the controller's thread)
-            raise self._deferred
-        self._rows.append([t, *values])
+        block, n = self._block, self._n
+        block[n, 0] = t
+        block[n, 1:] = values
+        self._n = n + 1
         self.rows += 1
         self.sim_time = t
-        if len(self._rows) == ROWS_PER_WRITE or t - self._flushed_at >= FLUSH_PERIOD:
-            self._write_rows()
+        if self._n == ROWS_PER_WRITE or t - self._flushed_at >= FLUSH_PERIOD:
+            self._block, self._n = self._new_block(), 0
+            self._worker.submit(self._write_block, block[: n + 1])
             self._flushed_at = t
+        self._worker.hand_over()
+        self._worker.check()  # a write that failed on the writer thread, or controller.csv's: after the
+        # row is counted, as an inline write fails, so that sim_time is the step the run ended on
 
-    def _write_rows(self) -> None:
-        if self._rows:
-            block = np.array(self._rows, dtype=float)
-            self._rows = []
-            table = pa.Table.from_arrays(
-                [pa.array(block[:, i]) for i in range(block.shape[1])], names=["time", *self.columns]
-            )
-            sink = pa.BufferOutputStream()
-            pacsv.write_csv(table, sink, write_options=_ROWS_ONLY)
-            self._csv.write(memoryview(sink.getvalue()), flush=True)
+    def _new_block(self) -> np.ndarray:
+        """Column-major, so that each column is one contiguous array for Arrow."""
+        return np.empty((ROWS_PER_WRITE, 1 + len(self.columns)), order="F")
+
+    def _write_block(self, block: np.ndarray) -> None:
+        table = pa.Table.from_arrays(
+            [pa.array(block[:, i]) for i in range(block.shape[1])], names=["time", *self.columns]
+        )
+        sink = pa.BufferOutputStream()
+        pacsv.write_csv(table, sink, write_options=_ROWS_ONLY)
+        self._csv.write(memoryview(sink.getvalue()), flush=True)
+
+    def _write_rest(self) -> None:
+        """At close, once the worker has stopped: the rows still in the block."""
+        if self._n:
+            block, self._n = self._block[: self._n], 0
+            self._write_block(block)
 
     def controller(self, t: float, name: str, values: Mapping[str, float]) -> None:
         """The in-process controller's internals, streamed to controller.csv (columns from the
-        first sample: a law reports the same quantities every time). A failed write does not raise
+        first sample: a law reports the same quantities every time). The row is formatted here,
+        on the controller's thread, and written by the worker. A failed write does not raise
         here, where it would end a real-time run's controller thread and leave the run going:
         the next plant row raises it."""
-        try:
-            if self._controller_csv is None:
-                self._controller_columns = list(values)
-                header = ",".join(["time", *self._controller_columns]) + "\n"
-                self._controller_csv = LineFile(self.folder / "controller.csv", header)
-                self._files.callback(self._closing, self._controller_csv.close)
-            cells = (repr(float(values[c])) if c in values else "" for c in self._controller_columns)
-            row = f"{float(t)!r},{','.join(cells)}\n".encode()
-            self._controller_csv.write(row, flush=t - self._flushed_at >= FLUSH_PERIOD)
-        except RecordError as e:
-            self._deferred = e
+        if not self._controller_columns:
+            self._controller_columns = list(values)
+        cells = (repr(float(values[c])) if c in values else "" for c in self._controller_columns)
+        row = f"{float(t)!r},{','.join(cells)}\n".encode()
+        self._worker.post(self._write_controller_row, row, t - self._flushed_at >= FLUSH_PERIOD)
+
+    def _write_controller_row(self, row: bytes, flush: bool) -> None:
+        if self._controller_csv is None:
+            header = ",".join(["time", *self._controller_columns]) + "\n"
+            self._controller_csv = LineFile(self.folder / "controller.csv", header)
+            self._files.callback(self._closing, self._controller_csv.close)
+        self._controller_csv.write(row, flush=flush)
 
     def frame(self, msg: can.Message) -> None:
+        """A frame for the bus log. It is not copied: a frame is not changed once logged (a
+        fault that changes one makes a new one)."""
+        self._worker.submit(self._log_frame, msg)
+        self.frames += 1
+
+    def _log_frame(self, msg: can.Message) -> None:
         with self._writing_bus_log():
             self._bus_log.on_message_received(msg)
-        self.frames += 1
 
     def marker(self, t: float, text: str) -> None:
         """A marker in the bus log at t (BLF: a global marker, ASC: a comment line; MF4 has none),
         so that a trace viewer shows the faults among the frames. ASCII only (python-can's BLF
         writer encodes it so)."""
         if hasattr(self._bus_log, "log_event"):
-            with self._writing_bus_log():
-                self._bus_log.log_event(text.encode("ascii", "replace").decode(), t)
+            self._worker.submit(self._log_marker, t, text.encode("ascii", "replace").decode())
+
+    def _log_marker(self, t: float, text: str) -> None:
+        with self._writing_bus_log():
+            self._bus_log.log_event(text, t)
 
     def event(self, t: float, source: str, name: str, **details: Any) -> None:
         line = {"time": t, "source": source, "name": name, "details": details}
@@ -253,7 +284,10 @@ class RunRecord:
         """Close the files, write summary.json and report.png; later calls return the first summary."""
         if self._summary is not None:
             return self._summary
-        self._files.close()
+        try:
+            self._worker.close()  # the writes it was given, first: then the files close whole
+        finally:
+            self._files.close()
         self._summary = {
             "status": "completed",
             "error": None,

@@ -13,12 +13,14 @@ from rig.scenario.files import (
     scenario_to_toml,
     scenario_warnings,
     with_faults,
+    with_realtime,
 )
-from rig.scenario.tables import PlantParameters, Scenario, model_info, plant_inputs
+from rig.scenario.tables import PlantParameters, RealtimeTable, Scenario, model_info, plant_inputs
 
 __all__ = [
     "SCENARIOS",
     "PlantParameters",
+    "RealtimeTable",
     "Scenario",
     "ScenarioError",
     "list_scenarios",
@@ -28,4 +30,5 @@ __all__ = [
     "scenario_to_toml",
     "scenario_warnings",
     "with_faults",
+    "with_realtime",
 ]

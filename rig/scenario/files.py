@@ -127,12 +127,26 @@ def with_faults(scenario: Scenario, texts: Iterable[str]) -> Scenario:
     return Scenario.model_validate(data)
 
 
+def with_realtime(scenario: Scenario) -> Scenario:
+    """The scenario with real-time hygiene asked for (`wiprig run --rt`): its own `[rig] realtime`
+    table if it has one, else the defaults."""
+    if scenario.rig.realtime is not None:
+        return scenario
+    data = scenario.model_dump()
+    data["rig"]["realtime"] = {}
+    return Scenario.model_validate(data)
+
+
 def scenario_warnings(scenario: Scenario) -> list[str]:
     """What is allowed but almost certainly not meant: a fault whose window starts at or after
-    the end of the run never acts (a 60 s fault in a 20 s run is accepted, and said here)."""
+    the end of the run never acts (a 60 s fault in a 20 s run is accepted, and said here), and
+    real-time hygiene asked of a lockstep run, which does not pace to the wall clock."""
     end = scenario.rig.duration
-    return [
+    warnings = [
         f"fault {format_fault(f)} starts at {f.t_start:g} s, after the run's end at {end:g} s: it never acts"
         for f in scenario.fault
         if f.t_start >= end
     ]
+    if scenario.rig.realtime is not None and scenario.rig.mode == "lockstep":
+        warnings.append("rig.realtime (--rt) applies to real-time runs only: this run is lockstep")
+    return warnings

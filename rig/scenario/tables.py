@@ -337,6 +337,18 @@ class BusTable(_Table):
     log_format: Literal["blf", "asc", "mf4"] = "blf"
 
 
+class RealtimeTable(_Table):
+    """`[rig] realtime = {...}` (or `wiprig run --rt`): what a real-time run asks of the machine
+    (rig.loop.hygiene). Each request the machine refuses is reported, never fatal; docs/realtime.md
+    says what a host must allow."""
+
+    priority: int = Field(80, ge=1, le=99)  # SCHED_FIFO priority of the loop's thread
+    cpus: list[NonNegativeInt] = []  # the loop's CPU affinity; empty: the machine's last CPU
+    lock_memory: bool = True  # mlockall(MCL_CURRENT | MCL_FUTURE | MCL_ONFAULT): nothing swapped out
+    freeze_gc: bool = True  # gc.collect(), gc.freeze(), gc.disable() after set-up; restored after
+    spin_us: PositiveFloat = 50.0  # sleep on clock_nanosleep to the deadline minus this, then spin [us]
+
+
 class RigTable(_Table):
     mode: Literal["lockstep", "realtime"] = "lockstep"
     step: PositiveFloat = 0.001  # plant communication step [s]
@@ -349,6 +361,7 @@ class RigTable(_Table):
     )
     overrun: Literal["catch-up", "skip", "re-anchor"] = "catch-up"  # realtime: what a late step does
     telemetry: bool = True  # publish over Zenoh (where: the run's TelemetryConfig, loopback by default)
+    realtime: RealtimeTable | None = None  # realtime mode: real-time hygiene, asked for (None: not asked)
 
     @model_validator(mode="after")
     def _duration_covers_a_step(self) -> RigTable:

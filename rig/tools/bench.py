@@ -17,13 +17,16 @@ versions, load average) is part of the record.
                     do (C/B cannot be better than C0/B)
     D  telemetry    C with Zenoh telemetry on in its default configuration (no subscriber)
     E  real time    the default scenario (telemetry as it says) paced to the wall clock at
-                    1 kHz: lateness and overruns
+                    1 kHz: lateness and overruns; also with telemetry off, with no controller
+                    (the rig's step alone, its longest steps sampled: what ran in them) and
+                    with --rt (rig.tools.bench_realtime)
     E0 floor        beside each E run, the same pacing with an empty step: the lateness the
-                    machine itself gives (a figure of E cannot be better than this)
+                    machine itself gives (a figure of E cannot be better than this); also --rt
     F  scale        C at growing durations, each in a fresh process (time linear, memory flat);
                     and the worst bus load at 100, 200 and 500 Hz control
 
-The bench reports and exits 0; `--check` makes a missed target exit 1.
+The bench reports and exits 0; `--check` makes a missed target exit 1. `--realtime` measures
+only E and E0 (`run_realtime_bench`).
 """
 
 from __future__ import annotations
@@ -54,14 +57,20 @@ from can_dbc.codec import Frame, rig_database
 from controllers.laws.on_truth import lqr_feedback
 from controllers.reference import Reference
 from rig.errors import BenchError, TelemetryError
-from rig.loop.master import Lateness, sleep_until
 from rig.loop.run import run_scenario
 from rig.plant.fmu import INPUTS, Plant
 from rig.plant.resources import fmu_path
 from rig.scenario import Scenario, load_scenario
+from rig.tools.bench_realtime import (
+    TELEMETRY_OFF,
+    longest_lines,
+    measure_realtime,
+    realtime_results,
+    realtime_rows,
+    realtime_targets,
+)
 
 SWEEP_RATES = (100, 200, 500)  # Hz: control, IMU and encoder feedback together
-TELEMETRY_OFF = "rig.telemetry=false"
 
 
 @dataclass(frozen=True)
@@ -189,13 +198,16 @@ def peer(scenario: Scenario) -> float:
     return (t1 - t0) / (w1 - w0)
 
 
-def rig_run(scenario: Scenario, must_stay_up: bool = True) -> dict[str, Any]:
+def rig_run(
+    scenario: Scenario, must_stay_up: bool = True, controller: str | None = None, sample_steps: bool = False
+) -> dict[str, Any]:
     """C (and D, E, F): one run_scenario into a temporary folder; its summary, and the call's wall
     and CPU time (CPU well below wall means the machine was busy with something else). A fall
-    changes the work a run does, so it is an error unless `must_stay_up` is False."""
+    changes the work a run does, so it is an error unless `must_stay_up` is False. `controller`
+    and `sample_steps` go to run_scenario."""
     with tempfile.TemporaryDirectory(prefix="wiprig-bench-") as d:
         wall0, cpu0 = time.perf_counter(), time.process_time()
-        result = run_scenario(scenario, out=Path(d) / "run")
+        result = run_scenario(scenario, out=Path(d) / "run", controller=controller, sample_steps=sample_steps)
         wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
     if not result.completed:
         raise BenchError(
@@ -246,21 +258,6 @@ def bus_floor(scenario: Scenario, per_id: dict[str, dict[str, Any]]) -> tuple[fl
             plant.bool_values()
         wall = time.perf_counter() - wall0
     return n * dt / wall, frames
-
-
-def pacing_floor(seconds: float, step: float) -> dict[str, Any]:
-    """E's floor: the real-time loop's pacing (absolute deadlines, sleep then spin) with no work
-    in the step. Its lateness is the machine's and the OS's, which no step can beat: a figure
-    of E is only as good as this one measured beside it."""
-    lateness = Lateness()
-    anchor = time.perf_counter()
-    for k in range(round(seconds / step)):
-        deadline = anchor + k * step
-        sleep_until(deadline)
-        late = time.perf_counter() - deadline
-        lateness.values.append(late)
-        lateness.overruns += late > step
-    return lateness.summary(step)
 
 
 def scale_child(sim_s: float) -> None:
@@ -373,17 +370,7 @@ def run_bench(plan: Plan, log: Callable[[str], None] = lambda m: None) -> dict[s
             add("telemetry_ratio", d["real_time_factor"] / c["real_time_factor"])
             add("telemetry_samples", sum(d["telemetry"]["published"].values()))
 
-    realtime = load_scenario("default", ['rig.mode="realtime"', f"rig.duration={plan.realtime_s}"])
-    for i in range(plan.repeats):
-        log(f"repeat {i + 1}/{plan.repeats}: E real time, {plan.realtime_s:g} s")
-        summary = rig_run(realtime, must_stay_up=False)
-        if summary["metrics"]["fell"]:
-            notes.append(f"E repeat {i + 1}: the robot fell (lateness is still the loop's)")
-        rt = summary["realtime"]
-        floor = pacing_floor(plan.realtime_s, realtime.rig.step)
-        for key in ("p50_us", "p99_us", "max_us", "overruns", "steps"):
-            add(f"realtime.{key}", rt[key])
-            add(f"realtime_floor.{key}", floor[key])
+    realtime = measure_realtime(plan.realtime_s, plan.repeats, rig_run, add, notes, log)
 
     scale_runs: dict[float, list[dict[str, float]]] = {s: [] for s in plan.scale_s}
     for i in range(plan.scale_repeats):
@@ -412,12 +399,8 @@ def run_bench(plan: Plan, log: Callable[[str], None] = lambda m: None) -> dict[s
     out["rig_telemetry_rtf"] = med.get("rig_telemetry_rtf")
     out["telemetry_ratio"] = med.get("telemetry_ratio")
     out["telemetry_samples"] = med.get("telemetry_samples")
-    out["realtime"] = {k: med[f"realtime.{k}"] for k in ("p50_us", "p99_us", "max_us", "overruns", "steps")}
-    out["realtime"]["overruns_worst"] = max(runs["realtime.overruns"])
-    out["realtime"]["steps_expected"] = round(plan.realtime_s / realtime.rig.step)
-    out["realtime"]["telemetry"] = realtime.rig.telemetry
-    out["realtime_floor"] = {k: med[f"realtime_floor.{k}"] for k in ("p50_us", "p99_us", "max_us", "overruns", "steps")}
-    out["realtime_floor"]["overruns_worst"] = max(runs["realtime_floor.overruns"])
+    out.update(realtime_results(runs, realtime))
+    out["realtime"]["telemetry"] = load_scenario("default").rig.telemetry
     out["scale"] = []
     for sim_s, rs in scale_runs.items():
         entry = {k: statistics.median(r[k] for r in rs) for k in ("wall_s", "call_s", "call_cpu_s", "peak_rss_mb")}
@@ -430,9 +413,27 @@ def run_bench(plan: Plan, log: Callable[[str], None] = lambda m: None) -> dict[s
     return out
 
 
+def run_realtime_bench(plan: Plan, log: Callable[[str], None] = lambda m: None) -> dict[str, Any]:
+    """`--realtime`: only E and E0 and their variants, with `plan`'s repeats and durations."""
+    out: dict[str, Any] = {"plan": asdict(plan), "machine": machine()}
+    notes: list[str] = []
+    runs: dict[str, list[float]] = {}
+
+    def add(key: str, value: float) -> None:
+        runs.setdefault(key, []).append(value)
+
+    out.update(realtime_results(runs, measure_realtime(plan.realtime_s, plan.repeats, rig_run, add, notes, log)))
+    out["realtime"]["telemetry"] = load_scenario("default").rig.telemetry
+    out["spread"] = {k: spread(v) for k, v in runs.items()}
+    out["machine"]["load_average_end"] = list(os.getloadavg())
+    out["targets"] = realtime_targets(out)
+    out["notes"] = notes
+    return out
+
+
 def targets(r: dict[str, Any]) -> list[dict[str, Any]]:
     """The goals beside the figures; `pass` is None when the figure could not be measured."""
-    rt, floor, scale = r["realtime"], r["realtime_floor"], r["scale"]
+    scale = r["scale"]
     per_s = [e["wall_per_sim_s"] for e in scale]
     mem = scale[-1]["peak_rss_mb"] / scale[0]["peak_rss_mb"]
     tel = r["telemetry_ratio"]
@@ -456,25 +457,7 @@ def targets(r: dict[str, Any]) -> list[dict[str, Any]]:
             "target": ">= 0.95",
             "pass": None if tel is None else tel >= 0.95,
         },
-        {"name": "E lateness p99 [us]", "value": rt["p99_us"], "target": "< 200", "pass": rt["p99_us"] < 200.0},
-        {
-            "name": "E overruns, worst run",
-            "value": rt["overruns_worst"],
-            "target": "== 0",
-            "pass": rt["overruns_worst"] == 0,
-        },
-        {
-            "name": "E0 floor: empty loop p99 [us]",
-            "value": floor["p99_us"],
-            "target": "< 200",
-            "pass": floor["p99_us"] < 200.0,
-        },
-        {
-            "name": "E0 floor: overruns, worst run",
-            "value": floor["overruns_worst"],
-            "target": "== 0",
-            "pass": floor["overruns_worst"] == 0,
-        },
+        *realtime_targets(r),
         {"name": "F peak RSS largest/smallest", "value": mem, "target": "<= 1.10", "pass": mem <= 1.10},
         {
             "name": "F wall per sim s max/min",
@@ -488,22 +471,34 @@ def targets(r: dict[str, Any]) -> list[dict[str, Any]]:
 # -- output -------------------------------------------------------------------------------------
 
 
-def table(r: dict[str, Any]) -> str:
-    """The figures a person reads, each with its spread, then the targets."""
+def _row_of(r: dict[str, Any]) -> Callable[..., str]:
+    """`row(label, key, format)`: one figure of `r` with its spread, as the tables print it."""
     sp = r["spread"]
 
     def row(label: str, key: str, fmt: str = "{:,.1f}") -> str:
         if key not in sp:
-            return f"  {label:<34} {'skipped':>14}"
+            return f"  {label:<40} {'skipped':>14}"
         s = sp[key]
         rng = f"{fmt.format(s['min'])} .. {fmt.format(s['max'])}"
-        return f"  {label:<34} {fmt.format(s['median']):>14}   [{rng}] n={s['runs']}"
+        return f"  {label:<40} {fmt.format(s['median']):>14}   [{rng}] n={s['runs']}"
 
-    lines = [
+    return row
+
+
+def _head(r: dict[str, Any]) -> list[str]:
+    return [
         f"machine: {r['machine']}",
         f"plan: {r['plan']}",
         "",
-        f"  {'figure':<34} {'median':>14}   [min .. max] runs",
+        f"  {'figure':<40} {'median':>14}   [min .. max] runs",
+    ]
+
+
+def table(r: dict[str, Any]) -> str:
+    """The figures a person reads, each with its spread, then the targets."""
+    row = _row_of(r)
+    lines = [
+        *_head(r),
         row("A bare plant [doStep/s]", "bare_steps_per_s", "{:,.0f}"),
         row("B fmpy peer [x real time]", "peer_rtf", "{:.2f}"),
         row("C rig [x real time]", "rig_rtf", "{:.2f}"),
@@ -515,14 +510,8 @@ def table(r: dict[str, Any]) -> str:
         row("D rig + telemetry [x real time]", "rig_telemetry_rtf", "{:.2f}"),
         row("D/C", "telemetry_ratio", "{:.3f}"),
         row("D samples published", "telemetry_samples", "{:.0f}"),
-        row("E lateness p50 [us]", "realtime.p50_us"),
-        row("E lateness p99 [us]", "realtime.p99_us"),
-        row("E lateness max [us]", "realtime.max_us"),
-        row("E overruns", "realtime.overruns", "{:.0f}"),
+        *realtime_rows(row),
         row("E steps", "realtime.steps", "{:.0f}"),
-        row("E0 empty loop lateness p99 [us]", "realtime_floor.p99_us"),
-        row("E0 empty loop lateness max [us]", "realtime_floor.max_us"),
-        row("E0 empty loop overruns", "realtime_floor.overruns", "{:.0f}"),
         "",
         "  F scale (fresh process per run):",
     ]
@@ -533,6 +522,16 @@ def table(r: dict[str, Any]) -> str:
             f"peak RSS {e['peak_rss_mb']:.1f} MB"
         )
     lines.append("  bus load worst: " + ", ".join(f"{k} Hz {v:.1f} %" for k, v in r["bus_load"].items()))
+    lines += longest_lines(r)
+    lines += target_lines(r["targets"])
+    lines += [f"  note: {n}" for n in r["notes"]]
+    return "\n".join(lines)
+
+
+def realtime_table(r: dict[str, Any]) -> str:
+    """`wiprig bench --realtime`: the real-time figures, the longest steps, E's targets."""
+    row = _row_of(r)
+    lines = [*_head(r), *realtime_rows(row), row("E steps", "realtime.steps", "{:.0f}"), *longest_lines(r)]
     lines += target_lines(r["targets"])
     lines += [f"  note: {n}" for n in r["notes"]]
     return "\n".join(lines)
