@@ -7,16 +7,19 @@ WIPRIG := $(VENV)/bin/wiprig
 RUFF   := $(VENV)/bin/ruff
 FMU    := build/WheeledInvertedPendulum.fmu
 FMU_SOURCES := $(wildcard fmu/src/* fmu/include/*) fmu/variables.toml $(addprefix rig/plant/,build.py header.py model_description.py variables.py)
+# the hot path compiled with mypyc (rig/compiled.py: MODULES); mypyc reads the types of what they import too
+COMPILED := $(VENV)/.compiled
+COMPILED_SOURCES := $(shell find rig can_dbc controllers -name '*.py')
 LINTED := rig controllers can_dbc tests
 # pytest-xdist workers of the parallel part (auto: one a core); more pytest arguments for
 # each part, e.g. `make test PYTEST_ARGS=-x`
 JOBS   ?= auto
 PYTEST_ARGS ?=
 
-.PHONY: run test lint test-parallel test-serial test-guest fmu clean
+.PHONY: run test lint test-parallel test-serial test-guest fmu compiled clean
 .NOTPARALLEL:  # the parts of `make test` run one after the other, even under make -j
 
-run: $(FMU)
+run: $(FMU) $(COMPILED)
 	$(WIPRIG) run
 
 # The whole suite, in this order:
@@ -34,17 +37,25 @@ lint: $(VENV)/.installed
 	$(RUFF) format --check $(LINTED)
 	$(VENV)/bin/lint-imports
 
-test-parallel: $(FMU)
+test-parallel: $(FMU) $(COMPILED)
 	$(PY) -m pytest -n $(JOBS) --dist loadgroup -m "not vcan_guest and not serial" $(PYTEST_ARGS)
 
 # exit status 5 (no test selected) is fine here: no test may need to run alone
-test-serial: $(FMU)
+test-serial: $(FMU) $(COMPILED)
 	$(PY) -m pytest -p no:xdist -m "serial and not vcan_guest" $(PYTEST_ARGS); s=$$?; [ $$s -eq 0 ] || [ $$s -eq 5 ]
 
-test-guest: $(FMU)
+test-guest: $(FMU) $(COMPILED)
 	$(PY) -m pytest -p no:xdist -m vcan_guest $(PYTEST_ARGS)
 
 fmu: $(FMU)
+
+# Compiled beside their sources (*.so, not committed); without mypy or a C compiler the build says
+# so and the rig runs the same sources as pure Python (WIPRIG_PURE=1 forces that anyway)
+compiled: $(COMPILED)
+
+$(COMPILED): $(VENV)/.installed $(COMPILED_SOURCES)
+	$(PY) -c 'import sys; from rig.compiled import main; sys.exit(main())'
+	touch $@
 
 $(FMU): $(VENV)/.installed $(FMU_SOURCES)
 	$(WIPRIG) build-fmu
@@ -53,8 +64,9 @@ $(VENV)/.installed: pyproject.toml setup.py scripts/install-system-deps
 	scripts/install-system-deps
 	python3 -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e '.[test]'
+	$(PY) -m pip install --quiet -e '.[test,compile]'
 	touch $@
 
 clean:
-	rm -rf build runs
+	rm -rf build runs $(COMPILED)
+	find rig -name '*.so' -delete

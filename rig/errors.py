@@ -13,6 +13,7 @@ from can_dbc.errors import BusOpenError, DatabaseError, WiprigError
 
 __all__ = [
     "BenchError",
+    "BusLost",
     "BusOpenError",
     "DatabaseError",
     "FaultError",
@@ -23,6 +24,11 @@ __all__ = [
     "TelemetryError",
     "WiprigError",
 ]
+
+
+class BusLost(RuntimeError):
+    """The bus went away mid-run (raised by the master's loop); the record is closed with status
+    `bus_lost`. Not a WiprigError: the run was carried out as far as the bus allowed."""
 
 
 class ScenarioError(WiprigError, ValueError):

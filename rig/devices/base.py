@@ -87,6 +87,8 @@ class Drive(Device, Protocol):
 class Imu(Device, Protocol):
     """An inertial measurement unit: senses the body, gives the plant nothing."""
 
+    next_sample: float  # [s] when its next sample falls due: before it, `update` has nothing to do
+
     def update(
         self, t: float, theta: float, alpha: float, gyro: Sequence[float], accel: Sequence[float]
     ) -> list[can.Message]:

@@ -31,6 +31,11 @@ Behaviour, and why it is so:
 - Torque limit = current limit x torque constant. The current loop is a
   first-order lag (time constant `current_time_constant`); Get_Torques and
   Get_Iq report the target and the lagged estimate (Iq = torque / Kt).
+- Event-driven: the drive works only when something falls due (a frame timer, a
+  command, a poll, a watchdog expiry, a change of its current limit). In between,
+  `update` notes the time and the wheel, nothing more, and the current is the lag's
+  exact solution from the last event, i(t) = i_cmd + (i_e - i_cmd) exp(-(t - t_e) / tau),
+  evaluated when the torque is read; the target i_cmd is constant between events.
 - Bus current = mechanical power / bus voltage (a lossless inverter).
 - Encoder on the motor, so it measures the wheel relative to the body.
   Position is quantised to whole counts (floor, as a counter). Velocity is the
@@ -107,8 +112,8 @@ class ODriveAxis(Drive):
             raise ValueError("direction must be +1 or -1")
         self.db = db or rig_database()
         self.node = node
-        self.torque_constant = torque_constant
-        self.current_limit = current_limit
+        self.torque_constant = torque_constant  # [N.m/A] fixed for a run (the lag's target is kept per event)
+        self._current_limit = current_limit
         self.velocity_limit = math.inf
         self.current_time_constant = current_time_constant
         self.watchdog_timeout = watchdog_timeout
@@ -163,8 +168,10 @@ class ODriveAxis(Drive):
         self.active_errors = 0
         self.disarm_reason = 0
         self.input_torque = 0.0
-        self._iq = 0.0
-        self._t = t0
+        self._iq = 0.0  # the current [A] at _lag_t: the lag's state at its last event
+        self._lag_t = t0
+        self._iq_target = 0.0  # what the current tends to between events [A]: _torque_setpoint() / Kt
+        self._t = t0  # the drive's time: the latest it was advanced or updated to
         self._last_feed = t0
         self._phi = self._phi_dot = 0.0
         self._phi_t = t0
@@ -193,9 +200,21 @@ class ODriveAxis(Drive):
         return self.current_limit * self.torque_constant
 
     @property
+    def current_limit(self) -> float:
+        """[A]; a change (Set_Limits, or a fault) is an event of the current loop: the lag runs
+        to the drive's time with the old limit and tends to the new one from there."""
+        return self._current_limit
+
+    @current_limit.setter
+    def current_limit(self, value: float) -> None:
+        self._lag(self._t)
+        self._current_limit = value
+        self._retarget()
+
+    @property
     def torque(self) -> float:
-        """Torque on the plant's wheel now [N.m], positive driving it forward."""
-        return self.direction * self._iq * self.torque_constant
+        """Torque on the plant's wheel now (at the drive's time) [N.m], positive driving it forward."""
+        return self.direction * self._current(self._t) * self.torque_constant
 
     # -- bus side -----------------------------------------------------------------------
 
@@ -233,6 +252,7 @@ class ODriveAxis(Drive):
         self._last_feed = t
         self.counters[command] += 1
         self._handlers[command](codec.decode(msg.data), t)
+        self._retarget()
         return []
 
     def update(self, t: float, phi: float, phi_dot: float) -> list[can.Message]:
@@ -240,8 +260,8 @@ class ODriveAxis(Drive):
         to the body; return the cyclic frames due since the last call, stamped with their
         own timer times (their encoder values back-extrapolated to those times)."""
         self._phi, self._phi_dot, self._phi_t = phi, phi_dot, t
-        if t < self._next_due:  # most plant steps: no frame due
-            self._advance(t)
+        if t < self._next_due and self._watchdog_trip(t) is None:  # most plant steps: nothing falls due
+            self._t = max(self._t, t)
             return []
         due = []
         for timer in self._timers:
@@ -267,23 +287,40 @@ class ODriveAxis(Drive):
     # -- time -----------------------------------------------------------------------------
 
     def _advance(self, t: float) -> None:
-        """Run the watchdog and the current loop up to t (never backwards)."""
-        if t <= self._t:
-            return
-        if self.armed and self.watchdog_timeout and t - self._last_feed > self.watchdog_timeout:
-            t_trip = max(self._last_feed + self.watchdog_timeout, self._t)
+        """An event at t: run the watchdog and the current loop up to t (never backwards)."""
+        t_trip = self._watchdog_trip(t)
+        if t_trip is not None:
             self._lag(t_trip)
             self.disarm(t_trip, self._WATCHDOG, "watchdog")
             self.counters["watchdog"] += 1
         self._lag(t)
+        self._t = max(self._t, t)
+
+    def _watchdog_trip(self, t: float) -> float | None:
+        """When its watchdog expired, if it has by t (armed, with a timeout, unfed for longer);
+        at the earliest at its last check (a timeout cut short by a fault trips there)."""
+        timeout = self.watchdog_timeout
+        if not timeout or not self.armed or t - self._last_feed <= timeout:
+            return None
+        return max(self._last_feed + timeout, self._t)
+
+    def _current(self, t: float) -> float:
+        """The current at t >= the last event [A]: the first-order lag solved exactly from it."""
+        dt = t - self._lag_t
+        error = self._iq_target - self._iq
+        if dt <= 0 or not error:  # an idle or settled drive (no current, none asked) is most of some runs
+            return self._iq
+        return self._iq + error * -math.expm1(-dt / self.current_time_constant)
 
     def _lag(self, t: float) -> None:
-        dt = t - self._t
-        if dt > 0:
-            error = self._torque_setpoint() / self.torque_constant - self._iq
-            if error:  # an idle drive (no current, none asked) is most of some runs
-                self._iq += error * -math.expm1(-dt / self.current_time_constant)
-            self._t = t
+        """Move the lag's state to t (an event), where its target may change."""
+        if t > self._lag_t:
+            self._iq = self._current(t)
+            self._lag_t = t
+
+    def _retarget(self) -> None:
+        """After whatever may change the torque setpoint (a command, a disarm, the current limit)."""
+        self._iq_target = self._torque_setpoint() / self.torque_constant
 
     def _torque_setpoint(self) -> float:
         if not (self.armed and self.control_mode == self._TORQUE_CONTROL and self.input_mode == self._PASSTHROUGH):
@@ -304,7 +341,8 @@ class ODriveAxis(Drive):
         """Drop to IDLE, latching `error`, as ODrive does on an error or a requested IDLE; public
         because a fault raises errors the emulation has no cause for (a DC bus under-voltage)."""
         self.state = self._IDLE
-        self._iq = 0.0  # PWM off: no current, no torque
+        self._iq = self._iq_target = 0.0  # PWM off: no current, no torque
+        self._lag_t = max(self._lag_t, t)
         self.active_errors |= error
         self.disarm_reason = self.active_errors
         self.counters["disarms"] += 1

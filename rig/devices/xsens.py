@@ -3,7 +3,9 @@
 Pure logic, no bus I/O: `update` takes the plant's truth at a time and returns
 the frames of every sample that fell due on the IMU's own free-running clock
 since the last call, each stamped with its sample time. A sample carries the
-truth of that `update` call (a hold of at most one plant step).
+truth of that `update` call (a hold of at most one plant step). It computes only
+at its sample times: `next_sample` says when the next one falls due, so the master
+gathers the truth (and its faults) only then; an `update` before it returns nothing.
 
 Conventions (Xsens'): world ENU, sensor FLU, orientation q_LS (scalar first)
 rotating sensor vectors into the world, Euler angles with
@@ -105,12 +107,16 @@ class XsensMTi(Imu):
         self._tick = sample_time.scale
         self._tick_wrap = 1 << sample_time.length
         self._counter_wrap = 1 << self.db.message("GroupCounter").get_signal_by_name("GroupCounter").length
-        self.period = 1.0 / rate_hz if rate_hz else self.db.cycle_time("SampleTime")
-        self._status_every = max(1, round(self.db.cycle_time("StatusWord") / self.period))
+        self.period = 1.0 / rate_hz if rate_hz else _cycle_time(self.db, "SampleTime")
+        self._status_every = max(1, round(_cycle_time(self.db, "StatusWord") / self.period))
         self._t0 = t0
         self._origin = t0 + phase
         self._clock = 1.0 + clock_drift_ppm * 1e-6
         self._k = 0
+        self.next_sample = self._sample_time(0)  # [s] when the next sample falls due
+
+    def _sample_time(self, k: int) -> float:
+        return self._origin + k * self.period * self._clock
 
     def on_frame(self, msg: can.Message, t: float) -> list[can.Message]:
         return []  # it takes no frame (rx_ids is empty)
@@ -120,15 +126,16 @@ class XsensMTi(Imu):
     ) -> list[can.Message]:
         """Frames of the samples due up to t. theta: heading [rad], alpha: tilt [rad],
         gyro: body-frame rate [rad/s] x3, accel: body-frame specific force [m/s^2] x3."""
-        if self._origin + self._k * self.period * self._clock > t:
+        if self.next_sample > t:
             return []  # most plant steps: no sample due
         truth = (0.0, math.degrees(alpha), _wrap_deg(math.degrees(theta)), *gyro, *accel)
         if len(truth) != len(CHANNELS):
             raise ValueError("gyro and accel must have three components each")
         frames: list[can.Message] = []
-        while (tk := self._origin + self._k * self.period * self._clock) <= t:
+        while (tk := self.next_sample) <= t:
             frames += self._sample(tk, truth)
             self._k += 1
+            self.next_sample = self._sample_time(self._k)
         return frames
 
     def _sample(self, tk: float, truth: tuple[float, ...]) -> list[can.Message]:
@@ -142,7 +149,7 @@ class XsensMTi(Imu):
         q = quaternion_from_euler(math.radians(roll), math.radians(pitch), math.radians(yaw))
         euler = [math.degrees(a) for a in euler_from_quaternion(q)]
         ticks = round((tk - self._t0) / self._tick) % self._tick_wrap  # samples fall on clock ticks
-        values = {
+        values: dict[str, Mapping[str, float]] = {
             "SampleTime": {"SampleTime": ticks * self._tick},
             "GroupCounter": {"GroupCounter": self._k % self._counter_wrap},
             "StatusWord": {"StatusWord": self.status_word},
@@ -157,6 +164,13 @@ class XsensMTi(Imu):
             for c in self._codecs
             if with_status or c.name != "StatusWord"
         ]
+
+
+def _cycle_time(db: RigDatabase, message: str) -> float:
+    period = db.cycle_time(message)
+    if period is None:
+        raise ValueError(f"the DBC gives {message} no cycle time (GenMsgCycleTime)")
+    return period
 
 
 def _wrap_deg(angle: float) -> float:

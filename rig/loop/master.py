@@ -5,7 +5,9 @@ Each communication step (1 ms by default) at time t:
 1. command frames whose delivery time has come reach the drives (their
    answers, e.g. RTR polls, go out at once);
 2. the drives and the IMU turn the plant's outputs at t into the frames real
-   devices send, on their own clocks;
+   devices send, on their own clocks (each works only when something falls due:
+   the IMU's truth is gathered only at its sample times, a drive between its
+   frame times and commands only notes the time and its wheel);
 3. lockstep only: if an IMU sample went out, the rig waits (with a timeout)
    for the controller's two torque commands; they are delivered
    `command_latency` later;
@@ -46,6 +48,7 @@ from controllers.node import ControllerNode
 from rig.devices.base import Device, Drive, Imu
 from rig.devices.profiles import build_drives
 from rig.devices.xsens import CHANNELS, XsensMTi
+from rig.errors import BusLost
 from rig.faults import FaultInjector
 from rig.plant.fmu import INPUTS, Plant
 from rig.record.metrics import Metrics
@@ -53,15 +56,12 @@ from rig.record.writer import RunRecord
 from rig.scenario import Scenario
 from rig.telemetry.publisher import NullTelemetry
 
+IMU_TRUTH = ("theta", "alpha", "gyro_x", "gyro_y", "gyro_z", "acc_x", "acc_y", "acc_z")  # outputs the IMU senses
 TILT_STEP_PULSE = 0.05  # s, the length of the push a tilt step test gives the body
 CONTROLLER_LOST_AFTER = 3  # consecutive lockstep timeouts before the rig stops waiting
 BUS_LOST_AFTER = 2.0  # s (wall clock) of nothing but bus errors that ends a run: a short bus-off is survived
 
 EventT = TypeVar("EventT")  # an entry of an event list (a drive's, the controller's, the faults')
-
-
-class BusLost(RuntimeError):
-    """The bus went away mid-run; the record is closed with status `bus_lost`."""
 
 
 @dataclass
@@ -112,7 +112,7 @@ class Master:
     ) -> None:
         self.s = scenario
         self.bus = bus
-        self.record: RunRecord | None = None
+        self.record: RunRecord  # the run's, given to run()
         self.metrics = metrics
         self.node = node
         self.telemetry = telemetry or NullTelemetry()
@@ -128,7 +128,7 @@ class Master:
         self.counters: Counter[str] = Counter()  # what went wrong on the rig's side, for summary.json
         self._recorded: Counter[str] = Counter()  # how many entries of each event list are in the record
         self.plant = Plant()
-        self.plant.setup(scenario.plant.model_dump())
+        self.plant.setup(scenario.plant.model_dump())  # type: ignore[attr-defined]
         self.drives: dict[str, Drive] = build_drives(scenario.drives.model_dump(), self.db)  # by side, "L" then "R"
         imu = scenario.imu
         self.imu: Imu = XsensMTi(
@@ -150,7 +150,7 @@ class Master:
             scenario.fault,
             seed=scenario.fault_seed,
             db=self.db,
-            plant=scenario.plant.model_dump(),
+            plant=scenario.plant.model_dump(),  # type: ignore[attr-defined]
             bitrate=scenario.bus.bitrate,
             drives=self.drives,
         )
@@ -164,14 +164,20 @@ class Master:
         self._heard_controller = False  # lockstep, controller in another process: its first frame seen
         self.stop_signal: int | None = None  # set by a signal handler: the loop stops at the next step
         self.lateness = Lateness()
-        self._output_names = (*self.plant.real_outputs, *self.plant.bool_outputs)
+        self._output_names = self.plant.output_names
         self.columns = [*INPUTS, *self._output_names]
+        index = {name: i for i, name in enumerate(self._output_names)}
+        self._wheels = [  # what each drive senses of the step's outputs: its wheel's angle and rate
+            (drive, index[f"phi_{side}"], index[f"phi_dot_{side}"]) for side, drive in self.drives.items()
+        ]
+        self._imu_truth = tuple(index[name] for name in IMU_TRUTH)
         self._y = self._read_outputs()
         self._u = [0.0] * len(INPUTS)
         self._fallen_seen = False
         self._slipping = False
         self.wall_time = 0.0
         self._tilt_pulse = _tilt_step_torque(scenario)
+        self._node_thread: tuple[threading.Thread, threading.Event] | None = None  # real time: the controller's
 
     # -- the loop ---------------------------------------------------------------------------------
 
@@ -217,15 +223,17 @@ class Master:
         faults.apply_device_faults(t, self.drives)
         if parameters := faults.plant_parameters(t):
             self.plant.set(parameters)
-        y = self._y
+        y, out = self._y, self._outputs
         frames: list[can.Message] = []
-        for side, drive in self.drives.items():  # each senses its wheel, relative to the body
-            frames += faults.device_frames(drive.node, drive.update(t, y[f"phi_{side}"], y[f"phi_dot_{side}"]), t)
-        theta, alpha, gyro, acc = faults.imu_truth(
-            t, y["theta"], y["alpha"], (y["gyro_x"], y["gyro_y"], y["gyro_z"]), (y["acc_x"], y["acc_y"], y["acc_z"])
-        )
-        imu_frames = self.imu.update(t, theta, alpha, gyro, acc)
-        frames += faults.device_frames(self.imu.node, imu_frames, t)
+        for drive, i_phi, i_phi_dot in self._wheels:  # each senses its wheel, relative to the body
+            if drive_frames := drive.update(t, out[i_phi], out[i_phi_dot]):
+                frames += faults.device_frames(drive.node, drive_frames, t)
+        imu_frames: list[can.Message] = []
+        if self.imu.next_sample <= t:  # the IMU's truth, and its faults, only at its sample times
+            theta, alpha, gx, gy, gz, ax, ay, az = (out[i] for i in self._imu_truth)
+            theta, alpha, gyro, acc = faults.imu_truth(t, theta, alpha, (gx, gy, gz), (ax, ay, az))
+            imu_frames = self.imu.update(t, theta, alpha, gyro, acc)
+            frames += faults.device_frames(self.imu.node, imu_frames, t)
         sample_out = False  # whether an IMU frame reached the bus
         on_bus = [out for frame in frames for out in faults.tx(frame, t)] + faults.due(t)
         for msg in on_bus:
@@ -306,7 +314,7 @@ class Master:
         """Take frames from the bus (until `deadline` if blocking); returns the torque IDs seen."""
         torques: set[int] = set()
         while True:
-            timeout = 0.0 if not block else max(0.0, deadline - time.perf_counter())
+            timeout = 0.0 if not block or deadline is None else max(0.0, deadline - time.perf_counter())
             try:
                 msg = self.bus.recv(timeout=timeout)
                 if self._bus_failing_since is not None:
@@ -394,8 +402,10 @@ class Master:
 
     # -- plant and devices ------------------------------------------------------------------------
 
-    def _read_outputs(self) -> dict[str, float]:
-        self._outputs = (*self.plant.real_values(), *self.plant.bool_values())  # in _output_names' order
+    def _read_outputs(self) -> dict[str, float | bool]:
+        """Every output (the record's row has them all), in one call each for the reals and the
+        Booleans; by name for the step's consumers that take a mapping (metrics, faults, telemetry)."""
+        self._outputs = self.plant.read_outputs()  # in _output_names' order
         return dict(zip(self._output_names, self._outputs, strict=True))
 
     def _row(self) -> list[float]:
@@ -404,7 +414,7 @@ class Master:
     def _watch_plant(self, t: float) -> None:
         y = self._y
         if y["slipping"] != self._slipping:
-            self._slipping = y["slipping"]
+            self._slipping = bool(y["slipping"])
             self._event(t, "plant", "slip_start" if self._slipping else "slip_stop", F_lat=y["F_lat"])
         if y["fallen"] and not self._fallen_seen:
             self._fallen_seen = True
@@ -451,9 +461,8 @@ class Master:
         )
 
     def _stop_node(self) -> None:
-        thread_stop = getattr(self, "_node_thread", None)
-        if thread_stop:
-            thread, stop = thread_stop
+        if self._node_thread is not None:
+            thread, stop = self._node_thread
             stop.set()
             thread.join(timeout=2.0)
             self._node_thread = None
@@ -500,7 +509,7 @@ def _tilt_step_torque(s: Scenario) -> tuple[float, float] | None:
     step = s.reference.tilt_step
     if step is None:
         return None
-    p = s.plant
+    p: Any = s.plant  # the table generated from the FMU's variables
     m11 = p.m_body + p.m_chassis + 2 * p.m_wheel + 2 * p.I_wheel / p.r_wheel**2
     delta0 = m11 * (p.I_body_pitch + p.m_body * p.l_com**2) - (p.m_body * p.l_com) ** 2
     return step.t, 2 * step.alpha * delta0 / (m11 * TILT_STEP_PULSE**2)

@@ -68,6 +68,7 @@ class Plant:
         bool_out = [v for v in self.outputs if self.variables[v].type == "Boolean"]
         self.real_outputs = tuple(real_out)
         self.bool_outputs = tuple(bool_out)
+        self.output_names = (*real_out, *bool_out)  # the order of `read_outputs()`
         self._out_vr = (fmi2ValueReference * len(real_out))(*[self.variables[n].valueReference for n in real_out])
         self._out_buf = (fmi2Real * len(real_out))()
         self._bool_vr = (fmi2ValueReference * len(bool_out))(*[self.variables[n].valueReference for n in bool_out])
@@ -139,6 +140,13 @@ class Plant:
     def bool_values(self) -> list[bool]:
         self._get_boolean(self._c, self._bool_vr, len(self._bool_vr), self._bool_buf)
         return [b != 0 for b in self._bool_buf]
+
+    def read_outputs(self) -> list[float | bool]:
+        """Every output in the order of `output_names`: the reals in one fmi2GetReal call and the
+        Booleans in one fmi2GetBoolean call, each into its preallocated buffer."""
+        values: list[float | bool] = self.real_values()
+        values += self.bool_values()
+        return values
 
     def get(self, names: Iterable[str]) -> dict[str, float | bool]:
         out: dict[str, float | bool] = {}

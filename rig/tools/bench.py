@@ -53,6 +53,7 @@ from can_dbc.bus import open_bus
 from can_dbc.codec import Frame, rig_database
 from controllers.laws.on_truth import lqr_feedback
 from controllers.reference import Reference
+from rig import compiled
 from rig.errors import BenchError, TelemetryError
 from rig.loop.master import Lateness, sleep_until
 from rig.loop.run import run_scenario
@@ -327,6 +328,7 @@ def machine() -> dict[str, Any]:
         "python_can": version("python-can"),
         "eclipse_zenoh": version("eclipse-zenoh"),
         "OPENBLAS_CORETYPE": os.environ.get("OPENBLAS_CORETYPE"),
+        "hot_path": compiled.summary_line(),  # which of rig.compiled.MODULES run compiled (WIPRIG_PURE=1: none)
     }
 
 
