@@ -57,6 +57,7 @@ from can_dbc.bus import INPROC, open_bus
 from can_dbc.codec import Frame, rig_database
 from controllers.laws.on_truth import lqr_feedback
 from controllers.reference import Reference
+from rig import compiled
 from rig.errors import BenchError, TelemetryError
 from rig.loop.run import run_scenario
 from rig.plant.fmu import INPUTS, Plant
@@ -334,6 +335,7 @@ def machine() -> dict[str, Any]:
         "python_can": version("python-can"),
         "eclipse_zenoh": version("eclipse-zenoh"),
         "OPENBLAS_CORETYPE": os.environ.get("OPENBLAS_CORETYPE"),
+        "hot_path": compiled.summary_line(),  # which of rig.compiled.MODULES run compiled (WIPRIG_PURE=1: none)
     }
 
 
