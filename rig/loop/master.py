@@ -71,8 +71,6 @@ BUS_LOST_AFTER = 2.0  # s (wall clock) of nothing but bus errors that ends a run
 EventT = TypeVar("EventT")  # an entry of an event list (a drive's, the controller's, the faults')
 
 
-
-
 class Master:
     """One run of a scenario: the plant, two drives and an IMU on `bus`, and the run record.
 
