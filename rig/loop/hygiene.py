@@ -114,7 +114,7 @@ class RealtimeHygiene:
         if libc.mlockall(_MCL_CURRENT | _MCL_FUTURE | _MCL_ONFAULT) != 0:
             errno = ctypes.get_errno()
             raise OSError(errno, os.strerror(errno))
-        self._undo.callback(libc.munlockall)
+        self._undo.callback(libc.munlockall)  # every lock of the process: a library's (Zenoh's few pages) too
         return "mlockall(MCL_CURRENT | MCL_FUTURE | MCL_ONFAULT)"
 
     def _freeze_gc(self) -> str:
