@@ -19,6 +19,7 @@ import importlib.abc
 import importlib.machinery
 import importlib.util
 import os
+import shutil
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -117,7 +118,11 @@ def build(build_dir: Path) -> list[Path]:
     os.chdir(ROOT)  # mypyc names the modules by their paths from here
     try:
         paths = [str(source_of(m).relative_to(ROOT)) for m in MODULES]
-        options = ["--ignore-missing-imports", "--follow-imports=silent", *paths]
+        # a fresh mypy cache each time: with a cache from an earlier build of edited sources,
+        # mypyc's code generator was seen to fail (ValueError in emit_undefined_attr_check)
+        cache = build_dir / "mypy-cache"
+        shutil.rmtree(cache, ignore_errors=True)
+        options = ["--ignore-missing-imports", "--follow-imports=silent", f"--cache-dir={cache}", *paths]
         extensions = mypycify(options, opt_level="3", separate=True, target_dir=str(build_dir / "c"))
         dist = Distribution({"name": "wiprig-compiled", "ext_modules": extensions})
         command = dist.get_command_obj("build_ext")
