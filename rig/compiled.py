@@ -131,7 +131,10 @@ def build(build_dir: Path) -> list[Path]:
         dist.run_command("build_ext")
     finally:
         os.chdir(here)
-    return [e for m in MODULES if (e := extension_of(m)) is not None]
+    built = [e for m in MODULES if (e := extension_of(m)) is not None]
+    for extension in built:  # build_ext leaves an unchanged shim (the code is in *__mypyc*.so) with
+        extension.touch()  # its old time, which would read as older than an edited source
+    return built
 
 
 def remove() -> None:
