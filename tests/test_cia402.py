@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 from canopen.profiles.p402 import State402
 from canopen.sdo import SdoAbortedError
+from profile_runs import balanced_default_run
 
 from can_dbc.codec import Frame
 from rig.devices.cia402 import EDS, Cia402Drive
@@ -295,11 +296,7 @@ def test_canopens_master_finds_configures_enables_and_commands_the_drive(built_f
 def test_default_scenario_balances_and_tracks_on_cia402_and_the_bus_log_agrees_with_the_plant(
     built_fmus: None, tmp_path: Path
 ) -> None:
-    scenario = load_scenario("default", ["drives.profile=cia402", "rig.telemetry=false"])
-    result = run_scenario(scenario, out=tmp_path / "run", report=False)
-    s = result.summary
-    assert s["status"] == "completed" and not s["metrics"]["fell"]
-    assert s["metrics"]["tilt"]["max"] < 0.15 and s["metrics"]["velocity_error"]["rms"] < 0.2
+    scenario, s = balanced_default_run("cia402", tmp_path / "run")
     assert s["drives"]["L"]["state"] == State.OPERATION_ENABLED and s["drives"]["L"]["counters"]["arms"] == 1
 
     od = canopen.import_od(str(EDS), scenario.drives.cia402.node_L)

@@ -12,6 +12,7 @@ from pathlib import Path
 import can
 import numpy as np
 import pytest
+from profile_runs import balanced_default_run
 
 from can_dbc.codec import Frame
 from can_dbc.errors import FrameError
@@ -215,11 +216,7 @@ def test_bad_profile_fields_are_one_line_errors_naming_the_field(overrides: list
 def test_default_scenario_balances_and_tracks_on_mit_and_the_bus_log_agrees_with_the_plant(
     built_fmus: None, tmp_path: Path
 ) -> None:
-    scenario = load_scenario("default", ["drives.profile=mit", "rig.telemetry=false"])
-    result = run_scenario(scenario, out=tmp_path / "run", report=False)
-    s = result.summary
-    assert s["status"] == "completed" and not s["metrics"]["fell"]
-    assert s["metrics"]["tilt"]["max"] < 0.15 and s["metrics"]["velocity_error"]["rms"] < 0.2
+    scenario, s = balanced_default_run("mit", tmp_path / "run")
     assert s["drives"]["L"]["armed"] and s["drives"]["L"]["counters"]["command"] >= 0.99 * 200 * 60
 
     plant = read_csv(tmp_path / "run" / "plant.csv", ["time", "tau_L", "phi_L"])

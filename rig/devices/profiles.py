@@ -59,6 +59,11 @@ def _odrive_names(db: RigDatabase) -> frozenset[str]:
     return frozenset({*(m.group(0) for m in matches), *(m.group(2) for m in matches)})
 
 
+def _shared(d: Mapping[str, Any]) -> dict[str, float]:
+    """The `[drives]` fields every profile's drive takes, by the same names."""
+    return {k: d[k] for k in ("torque_constant", "current_limit", "watchdog_timeout", "bus_voltage")}
+
+
 def _odrive(d: Mapping[str, Any], db: RigDatabase) -> dict[str, Drive]:
     f = d["feedback"]
     periods = {
@@ -73,11 +78,8 @@ def _odrive(d: Mapping[str, Any], db: RigDatabase) -> dict[str, Drive]:
         side: ODriveAxis(
             DRIVE_NODES[side],
             db=db,
-            torque_constant=d["torque_constant"],
-            current_limit=d["current_limit"],
+            **_shared(d),
             current_time_constant=d["current_time_constant"],
-            watchdog_timeout=d["watchdog_timeout"],
-            bus_voltage=d["bus_voltage"],
             counts_per_rev=d["encoder_cpr"],
             periods=periods,
             phase=d[f"phase_{side}"],
@@ -95,11 +97,8 @@ def _mit(d: Mapping[str, Any], db: RigDatabase) -> dict[str, Drive]:
             motor_id=m[f"node_{side}"],
             master_id=m["master_id"],
             ranges=ranges,
-            torque_constant=d["torque_constant"],
-            current_limit=d["current_limit"],
+            **_shared(d),
             loop_period=1.0 / m["loop_hz"],
-            watchdog_timeout=d["watchdog_timeout"],
-            bus_voltage=d["bus_voltage"],
             counts_per_rev=m["counts_per_rev"],
             phase=d[f"phase_{side}"],
         )
@@ -116,13 +115,10 @@ def _cia402(d: Mapping[str, Any], db: RigDatabase) -> dict[str, Drive]:
             rated_torque=c["rated_torque"],
             max_torque=c["max_torque"],
             counts_per_rev=d["encoder_cpr"],
-            torque_constant=d["torque_constant"],
-            current_limit=d["current_limit"],
-            watchdog_timeout=d["watchdog_timeout"],
+            **_shared(d),
             cycle_period=c["sync_period"],
             sync_loss_periods=c["sync_loss_periods"],
             heartbeat_period=c["heartbeat"],
-            bus_voltage=d["bus_voltage"],
         )
         for side in SIDES
     }
