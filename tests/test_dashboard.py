@@ -5,8 +5,9 @@ Each rig gets its own Zenoh port and rig id, each dashboard its own HTTP port; t
 started first and the rig once it waits for it, so that it sees the run from its start. What
 the page shows is read from the browser's own copies of the page's data sources (by name:
 `plant`, `status`, `event-log`, `robot-side`...), and compared with the rig's telemetry (a
-Zenoh subscriber of the test's own) and with its record. Screenshots of the live page and of
-the replay go to docs/dashboard/ (docs/dashboard.md shows them), the others to tmp_path.
+Zenoh subscriber of the test's own) and with its record. Screenshots go to tmp_path; with
+WIPRIG_DOCS_PICTURES=1 those of the live page and of the replay go to docs/dashboard/ instead
+(docs/dashboard.md shows them), so that `make test` leaves the checkout as it found it.
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ import pytest
 from bench_run import bench_json
 
 from rig.dashboard.events import MARKED, kind
-from rig.dashboard.probe import CHROMIUM, PageProbe, PlantFeed, WiprigProcess, free_port, measure_lag
+from rig.dashboard.probe import CHROMIUM, Holder, PageProbe, PlantFeed, WiprigProcess, free_port, measure_lag
 from rig.dashboard.probe import browser as open_browser
 from rig.record.reader import RunReader
 
@@ -82,8 +83,22 @@ def rig(start: Callable[..., WiprigProcess], rig_id: str, zenoh_port: int, out: 
 # -- the browser --------------------------------------------------------------------------------
 
 
+@pytest.fixture
+def pictures(tmp_path: Path) -> Path:
+    """Where the screenshots docs/dashboard.md shows go: docs/dashboard/ when asked for
+    (WIPRIG_DOCS_PICTURES=1), the test's own folder otherwise."""
+    return DOCS if os.environ.get("WIPRIG_DOCS_PICTURES") == "1" else tmp_path
+
+
 @pytest.fixture(scope="module")
-def browser() -> Iterator[Any]:
+def holder() -> Iterator[Holder]:
+    """What holds a slow tab's main thread (rig.dashboard.probe.Holder); it outlives the browser."""
+    with Holder() as h:
+        yield h
+
+
+@pytest.fixture(scope="module")
+def browser(holder: Holder) -> Iterator[Any]:
     if not CHROMIUM.exists():
         pytest.skip(f"no {CHROMIUM}: scripts/install-system-deps installs Debian's chromium")
     with open_browser() as b:
@@ -190,14 +205,15 @@ def test_a_real_time_run_live(browser, processes, tmp_path):
     assert page.errors == [], "no errors in the browser's console"
 
 
-def test_lockstep_at_full_rate_changes_nothing_whoever_watches(browser, processes, tmp_path):
+def test_lockstep_at_full_rate_changes_nothing_whoever_watches(browser, holder, processes, tmp_path, pictures):
     """A lockstep run publishes several times faster than real time: a page keeps up, a slow tab
-    (CPU throttled 20 times) and a tab closed mid-run slow neither it nor the run, whose record
+    (its main thread held 95 % of the time: PageProbe.hold) and a tab closed mid-run slow neither
+    it nor the run, whose record
     is the same, to the byte, as that of the same run with no dashboard."""
     zport, rig_id = free_port(), f"lock{os.getpid()}"
     url = dashboard(processes, "--connect", f"tcp/127.0.0.1:{zport}")
     page, slow = PageProbe(browser, url), PageProbe(browser, url)
-    slow.throttle(20)
+    slow.hold(holder, busy=0.95)
     args = ("--duration", "20", "--seed", "7", "--fault", "bus_off:t=10+0.3", "--fault", "push:force=60:t=15+0.2")
     run = rig(processes, rig_id, zport, tmp_path / "watched", *args)
     telemetry = PlantFeed(zport, rig_id)
@@ -215,7 +231,7 @@ def test_lockstep_at_full_rate_changes_nothing_whoever_watches(browser, processe
                   message="the window widens")  # fmt: skip
         assert run.finish() == 0
         page.wait(lambda: page.status()["rig"] == "ended", timeout=10)
-        page.screenshot(DOCS / "live.png")
+        page.screenshot(pictures / "live.png")
         assert page.rigs()[rig_id] == "ended" and page.data("rigs")["scenario"] == ["default"]
     finally:
         telemetry.close()
@@ -266,7 +282,7 @@ def record(tmp_path_factory) -> Path:
     return folder
 
 
-def test_a_record_replayed(browser, processes, record):
+def test_a_record_replayed(browser, processes, record, pictures):
     """At replay time T the page shows the record's values at T, the picture included; play moves on."""
     page = PageProbe(browser, dashboard(processes, "--replay", str(record)))
     truth = record_rows(record)
@@ -283,7 +299,7 @@ def test_a_record_replayed(browser, processes, record):
         assert (status["faults"], status["controller"]) == (faults, controller)
     assert "fault_start" in page.data("event-log")["name"]
     assert min(page.data("bus")["load"]) == 0.0, "the bus load falls to nothing while the bus is off"
-    page.screenshot(DOCS / "replay.png")
+    page.screenshot(pictures / "replay.png")
 
     page.page.get_by_text("play / ").click()
     page.wait(lambda: page.sim_time() > 7.0, timeout=10, message="play moves the replay on")

@@ -11,6 +11,7 @@ import os
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -79,6 +80,19 @@ def test_pytest_block_passes_as_written(block: Block, tmp_path: Path) -> None:
     assert p.returncode == 0 and f"{tests} passed" in p.stdout, f"{block.id}:\n{p.stdout[-3000:]}"
 
 
+def communicate_or_dump(proc: subprocess.Popen, timeout: float) -> tuple[str, str]:
+    """The output of a wiprig process that is ending; one that does not end within timeout
+    fails the test with its threads' stacks (SIGUSR1: rig.cli's faulthandler) and its output."""
+    try:
+        return proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        proc.send_signal(signal.SIGUSR1)
+        time.sleep(2)
+        proc.kill()
+        out, err = proc.communicate()
+        pytest.fail(f"{proc.args} did not end within {timeout} s; its stacks and output:\n{err[-6000:]}\n{out[-2000:]}")
+
+
 @pytest.mark.serial  # `wiprig telemetry` as written connects to 7447: no other rig may be running
 @pytest.mark.parametrize("block", _by_mode("with-rig"), ids=lambda b: b.id)
 def test_telemetry_block_runs_beside_a_rig(block: Block, tmp_path: Path) -> None:
@@ -119,13 +133,13 @@ def test_telemetry_block_runs_beside_a_rig(block: Block, tmp_path: Path) -> None
                     out, err = proc.communicate(timeout=WATCH_S)
                 except subprocess.TimeoutExpired:
                     rig.send_signal(signal.SIGINT)  # the run ends: so must the line
-                    out, err = proc.communicate(timeout=60)
+                    out, err = communicate_or_dump(proc, 60)
             else:
                 try:
                     out, err = proc.communicate(timeout=WATCH_S)  # the live view runs until Ctrl-C
                 except subprocess.TimeoutExpired:
                     proc.send_signal(signal.SIGINT)
-                    out, err = proc.communicate(timeout=30)
+                    out, err = communicate_or_dump(proc, 30)
             assert proc.returncode in (0, 130), f"{block.id}: `{command}` exited {proc.returncode}\n{err[-2000:]}"
             # the live view draws on stderr when there is no terminal; the other lines print on stdout
             assert "Traceback" not in err and (out + err).strip(), f"{block.id}: `{command}` printed nothing"

@@ -10,7 +10,9 @@ one-line message and its exit status, never a traceback.
 from __future__ import annotations
 
 import argparse
+import faulthandler
 import importlib
+import signal
 import sys
 
 from rig.errors import WiprigError
@@ -44,6 +46,9 @@ def parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    # `kill -USR1 <pid>` prints every thread's Python stack on stderr: what a wiprig that does
+    # not end (a Ctrl-C that hangs, a run that stalls) is doing, without a debugger
+    faulthandler.register(signal.SIGUSR1, all_threads=True)
     argv = sys.argv[1:] if argv is None else argv
     p = parser(argv)
     p.add_argument("--debug", action="store_true", help="show the traceback of an error, not just its message")

@@ -8,9 +8,11 @@ headless chromium (Playwright, rig.dashboard.probe) opens the page, and a Zenoh 
 this process receives the same plant samples and the rig's `timing`. Ten times a second the
 rig's time now (its newest sample, plus the wall time since it came) minus the newest sample
 the page's plots hold is one reading of the lag. The readings come in two halves: the page
-alone, then beside a second tab throttled 20 times (a slow machine's tab) once a third tab was
-opened and closed. Reported: the lag's p50, p99 and maximum in each half and over all; the
-rig's real-time factor and lateness p99 (its `timing`) in each half; how many updates the page
+alone, then beside a second tab about 20 times slower (its main thread held 95 % of the time
+by a request answered late: a tab on a slow or busy machine, `PageProbe.hold`, which unlike
+Chromium's CPU throttling takes no CPU from this machine) once a third tab was opened and
+closed. Reported: the lag's p50, p99 and maximum in each half and over all; the rig's
+real-time factor and lateness p99 (its `timing`) in each half; how many updates the page
 alone got a second and the CPU its tab took per update (the browser's renderer processes' CPU
 time: what the page costs, whatever else the machine runs, docs/dashboard.md); the page's JavaScript heap
 and the dashboard's resident memory at the start and the end of the readings, and how many
@@ -30,6 +32,7 @@ import math
 import os
 import statistics
 import tempfile
+import time
 from contextlib import ExitStack
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -39,6 +42,7 @@ import numpy as np
 
 from rig.dashboard.page import DEFAULT_WINDOW, TICK_MS
 from rig.dashboard.probe import (
+    Holder,
     PageProbe,
     PlantFeed,
     WiprigProcess,
@@ -51,7 +55,8 @@ from rig.errors import BenchError
 from rig.tools.bench import machine, target_lines
 
 TARGET_S = 0.25  # the page within 250 ms of the rig (issue 16), at the p99 of the readings
-SLOW_TAB_THROTTLE = 20  # the second half's other tab runs this many times slower
+SLOW_TAB_BUSY = 0.95  # the second half's other tab has its main thread held this much of the time: 20x slower
+SLOW_TAB = f"beside a tab {1 / (1 - SLOW_TAB_BUSY):.0f}x slower"
 
 
 @dataclass(frozen=True)
@@ -99,6 +104,18 @@ def rig_timing(timing: list[dict[str, Any]]) -> dict[str, float | None]:
     }
 
 
+def catch_up(page: PageProbe, feed: PlantFeed, timeout: float = 60.0) -> float:
+    """Wait until the page is within TARGET_S of the rig for half a second (five readings in a
+    row); the wall seconds that took. A tab that
+    opens (the page's own, or another one in this browser: this machine's CPU, on which a
+    reader's own machine would not draw) makes the page fall behind for a few seconds; the
+    readings are of the page following the rig, and how long a catch-up took is reported."""
+    start = time.monotonic()
+    page.wait(lambda: max(measure_lag(page, feed, 0.4) or [math.inf]) < TARGET_S, timeout=timeout,
+              message=f"the page did not come within {TARGET_S} s of the rig in {timeout:g} s")  # fmt: skip
+    return time.monotonic() - start
+
+
 def run_dashboard_bench(plan: DashboardPlan, log: Any = lambda m: None) -> dict[str, Any]:
     """The `--json` object of `wiprig bench --dashboard`."""
     out: dict[str, Any] = {"plan": asdict(plan), "machine": machine()}
@@ -117,10 +134,12 @@ def run_dashboard_bench(plan: DashboardPlan, log: Any = lambda m: None) -> dict[
         processes[-1].wait_for("telemetry:")
         feed = PlantFeed(zport, rig_id)
         stack.callback(feed.close)
+        holder = stack.enter_context(Holder())  # closed after the browser: the slow tab is held to its end
         b = stack.enter_context(browser())
         url = f"http://127.0.0.1:{http}/"
         page = PageProbe(b, url)
         page.wait(lambda: page.sim_time() > plan.settle_s, timeout=60, message="the page shows the run")
+        caught_up = {"page_opened_s": catch_up(page, feed)}
         memory_start = {"browser_heap_mb": page.heap_bytes() / 1e6, "server_rss_mb": rss_mb(server)}
 
         log(f"reading the lag for {plan.measure_s / 2:g} s, the page alone")
@@ -130,11 +149,13 @@ def run_dashboard_bench(plan: DashboardPlan, log: Any = lambda m: None) -> dict[
         cpu, updates = renderer_cpu_s(b) - cpu, page.updates() - updates
         PageProbe(b, url).page.close()  # a tab opened and closed
         slow = PageProbe(b, url)
-        slow.throttle(SLOW_TAB_THROTTLE)
-        log(f"reading the lag for {plan.measure_s / 2:g} s, beside a tab {SLOW_TAB_THROTTLE} times slower")
-        first = len(feed.timing)
+        slow.hold(holder, SLOW_TAB_BUSY)
+        caught_up["slow_tab_opened_s"] = catch_up(page, feed)
+        log(f"reading the lag for {plan.measure_s / 2:g} s, {SLOW_TAB}")
+        first, cpu_beside, slow_updates = len(feed.timing), renderer_cpu_s(b), slow.updates()
         beside = measure_lag(page, feed, plan.measure_s / 2)
         timing_beside = feed.timing[first:]
+        cpu_beside, slow_updates = renderer_cpu_s(b) - cpu_beside, slow.updates() - slow_updates
 
         shown = page.data("plant")["t"]
         memory_end = {"browser_heap_mb": page.heap_bytes() / 1e6, "server_rss_mb": rss_mb(server)}
@@ -157,6 +178,11 @@ def run_dashboard_bench(plan: DashboardPlan, log: Any = lambda m: None) -> dict[
             "cpu_per_update_ms": 1000 * cpu / updates if updates else None,
             "cpu_share": cpu / (plan.measure_s / 2),
         },
+        "beside_slow_tab": {
+            "slow_tab_updates_per_s": slow_updates / (plan.measure_s / 2),
+            "renderers_cpu_share": cpu_beside / (plan.measure_s / 2),
+        },
+        "caught_up_after": caught_up,
         "rig_alone": rig_timing(timing_alone),
         "rig_beside_slow_tab": rig_timing(timing_beside),
         "memory_start": memory_start,
@@ -202,6 +228,18 @@ def dashboard_table(r: dict[str, Any]) -> str:
             f"the tab's CPU {per_update} an update, {100 * b['cpu_share']:.0f} % of a core"
         )
 
+    def slow_line(b: dict[str, Any]) -> str:
+        return (
+            f"  beside the slow tab: it got {b['slow_tab_updates_per_s']:.1f} updates a second, "
+            f"both tabs' CPU {100 * b['renderers_cpu_share']:.0f} % of a core"
+        )
+
+    def caught_line(c: dict[str, float]) -> str:
+        return (
+            f"  within {1000 * TARGET_S:.0f} ms of the rig before the readings: {c['page_opened_s']:.1f} s "
+            f"after the page opened, {c['slow_tab_opened_s']:.1f} s after the slow tab did"
+        )
+
     m0, m1 = r["memory_start"], r["memory_end"]
     memory = (
         f"  memory: browser heap {m0['browser_heap_mb']:.1f} -> {m1['browser_heap_mb']:.1f} MB, "
@@ -218,9 +256,11 @@ def dashboard_table(r: dict[str, Any]) -> str:
         "  the page behind a real-time rig, read ten times a second:",
         lag_line("all readings", r["lag"]),
         lag_line("the page alone", r["lag_alone"]),
-        lag_line(f"beside a tab {SLOW_TAB_THROTTLE}x slower", r["lag_beside_slow_tab"]),
+        lag_line(SLOW_TAB, r["lag_beside_slow_tab"]),
         f"  floor (half the page's {TICK_MS} ms update period) {1000 * r['floor_s']:.0f} ms: p50 x{r['lag_over_floor']:.1f}",
         browser_line(r["browser_alone"]),
+        slow_line(r["beside_slow_tab"]),
+        caught_line(r["caught_up_after"]),
         "  the rig (its timing key):",
         rig_line("while the page is alone", r["rig_alone"]),
         rig_line("beside the slow tab", r["rig_beside_slow_tab"]),

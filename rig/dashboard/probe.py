@@ -6,6 +6,8 @@ measures with and tests/test_dashboard.py checks with.
         page.data("plant")["t"]                   # a data source's columns, as the browser has them
     rig = WiprigProcess("run", "--mode", "realtime", ...)   # a `wiprig` child process, its output read as it comes
     feed = PlantFeed(port, rig_id)                # the rig's plant samples and timing, straight from Zenoh
+    with Holder() as holder:                      # a slow tab: its main thread held most of the time
+        page.hold(holder, busy=0.95)
     measure_lag(page, feed, 5.0)                  # how far the page is behind the rig, ten times a second
 
 Playwright (a test dependency, `pip install 'wiprig[test]'`) is imported only when a browser is
@@ -23,6 +25,7 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 from typing import Any
 
@@ -182,9 +185,20 @@ class PageProbe:
         finally:
             cdp.detach()
 
-    def throttle(self, rate: float) -> None:
-        """Make the tab's CPU `rate` times slower (Chromium's DevTools protocol): a slow machine's tab."""
-        self.page.context.new_cdp_session(self.page).send("Emulation.setCPUThrottlingRate", {"rate": rate})
+    def hold(self, holder: Holder, busy: float, period: float = 1.0) -> None:
+        """Make this a slow tab: its main thread held for `busy` of every `period` [s] (a
+        synchronous request that `holder` answers late), so that it applies updates about
+        1 / (1 - busy) times slower, as a tab on a slow or busy machine does, while using no
+        CPU of this one. Chromium's own CPU throttling (`Emulation.setCPUThrottlingRate`) would
+        keep a core of this machine busy instead (an idle about:blank tab throttled 20 times
+        used 116 % of a core here), which measures the machine's load, not a slow tab."""
+        held_ms, free_ms = round(1000 * busy * period), round(1000 * (1 - busy) * period)
+        self.page.evaluate(
+            """([url, held, free]) => { const hold = () => { const r = new XMLHttpRequest();
+                 r.open("GET", `${url}?ms=${held}`, false); try { r.send() } catch (e) {} setTimeout(hold, free) };
+               setTimeout(hold, free) }""",
+            [holder.url, held_ms, free_ms],
+        )
 
     def x_range(self) -> tuple[float, float]:
         """The plots' time axis [s]."""
@@ -222,8 +236,42 @@ class PageProbe:
         self.page.screenshot(path=str(path), timeout=60_000)
 
 
+class _LateAnswer(BaseHTTPRequestHandler):
+    def do_GET(self) -> None:
+        ms = int(self.path.partition("?ms=")[2] or 0)
+        time.sleep(ms / 1000)
+        self.send_response(204)
+        self.send_header("Access-Control-Allow-Origin", "*")  # asked from the dashboard's page
+        self.end_headers()
+
+    def log_message(self, *args: Any) -> None:
+        pass
+
+
+class Holder:
+    """An HTTP server on 127.0.0.1 that answers `GET /?ms=N` after N ms: what holds a slow
+    tab's main thread (`PageProbe.hold`) without using CPU."""
+
+    def __init__(self) -> None:
+        self.server = ThreadingHTTPServer(("127.0.0.1", 0), _LateAnswer)
+        self.server.daemon_threads = True
+        self.url = f"http://127.0.0.1:{self.server.server_address[1]}/"
+        threading.Thread(target=self.server.serve_forever, daemon=True).start()
+
+    def close(self) -> None:
+        self.server.shutdown()
+        self.server.server_close()
+
+    def __enter__(self) -> Holder:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
 def measure_lag(page: PageProbe, feed: PlantFeed, seconds: float, realtime: bool = True) -> list[float]:
-    """How far the page is behind the rig, read ten times a second for `seconds` [wall s]:
+    """How far the page is behind the rig, read ten times a second for `seconds` [wall s] (once
+    for 0):
     in real time the rig's time now (`PlantFeed.sim_now`, which is wall seconds) minus the
     newest sample the page has; otherwise the newest sample this process received minus the
     page's (divide by the real-time factor for wall seconds). The rig's time is taken before
@@ -231,9 +279,10 @@ def measure_lag(page: PageProbe, feed: PlantFeed, seconds: float, realtime: bool
     rig_time = feed.sim_now if realtime else feed.latest
     lags = []
     end = time.monotonic() + seconds
-    while time.monotonic() < end:
+    while True:
         before, t, after = rig_time(), page.last_t(), rig_time()
         if before is not None and t is not None:
             lags.append(max((before + after) / 2 - t, 0.0))
+        if time.monotonic() >= end:
+            return lags
         time.sleep(0.1)
-    return lags
