@@ -104,16 +104,22 @@ def realtime_cli(out: Path, *args: str) -> subprocess.Popen:
 
 
 def test_ctrl_c_in_a_realtime_run_leaves_every_file_whole(tmp_path: Path, plant_fmu2: Path) -> None:
-    """Interrupted while the writer thread has blocks in hand: it finishes them, then the files close."""
+    """Interrupted while the writer thread has blocks in hand: it finishes them, then the files
+    close. Before that, `kill -USR1` has it print its threads' stacks, the loop's among them, and
+    it goes on running."""
     out = tmp_path / "interrupted"
     proc = realtime_cli(out, "--duration", "600")
     deadline = time.monotonic() + 120
     while not (out / "plant.csv").exists() or (out / "plant.csv").stat().st_size < 300_000:  # two blocks written
         assert time.monotonic() < deadline and proc.poll() is None, proc.stderr.read() if proc.poll() else ""
         time.sleep(0.1)
+    proc.send_signal(signal.SIGUSR1)
+    time.sleep(0.5)
+    assert proc.poll() is None, "SIGUSR1 only prints the stacks"
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
+    assert "Current thread" in err and "rig/loop/" in err, f"the stacks, the loop's among them:\n{err[-3000:]}"
     summary = assert_whole_record(out)
     assert summary["status"] == "interrupted" and summary["rows"] > 2000
     assert summary["realtime"]["steps"] == summary["rows"] - 1, "one row a step, and the row at t = 0"

@@ -46,9 +46,12 @@ def parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    # `kill -USR1 <pid>` prints every thread's Python stack on stderr: what a wiprig that does
-    # not end (a Ctrl-C that hangs, a run that stalls) is doing, without a debugger
-    faulthandler.register(signal.SIGUSR1, all_threads=True)
+    # `kill -USR1 <pid>` prints every thread's Python stack on the process's stderr: what a
+    # wiprig that does not end (a Ctrl-C that hangs, a run that stalls) is doing, without a
+    # debugger. The process's own stderr, not sys.stderr: a caller may have swapped that for
+    # an object with no file descriptor (pytest's capsys), which faulthandler cannot write to.
+    if sys.__stderr__ is not None:
+        faulthandler.register(signal.SIGUSR1, file=sys.__stderr__, all_threads=True)
     argv = sys.argv[1:] if argv is None else argv
     p = parser(argv)
     p.add_argument("--debug", action="store_true", help="show the traceback of an error, not just its message")
