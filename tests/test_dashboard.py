@@ -128,12 +128,12 @@ def recorded_events(folder: Path) -> dict[str, list]:
     }
 
 
-def logged_events(log: dict[str, list], until: float) -> dict[tuple[str, str], int]:
+def logged_events(log: dict[str, list], until: float) -> Counter[tuple[str, str]]:
     """How often each (source, name) of the kinds marked on the plots occurs before `until`: a
     live page may join after the run's start, and the controller's last words come after the
     rig stopped publishing."""
     rows = zip(log["t"], log["source"], log["name"], strict=True)
-    return dict(Counter((s, n) for t, s, n in rows if t < until and kind({"name": n}) in MARKED))
+    return Counter((s, n) for t, s, n in rows if t < until and kind({"name": n}) in MARKED)
 
 
 def record_rows(folder: Path) -> Callable[[float], dict[str, float]]:
@@ -195,8 +195,13 @@ def test_a_real_time_run_live(browser, processes, tmp_path):
         check_values(shown, record_rows(tmp_path / "run"))
         # Which trips a bus-off causes depends on timing in real time (a controller whose input went
         # stale first may disarm the drives itself): the page logs what the rig's record says.
+        # The rig publishes without waiting (congestion control DROP): on a loaded machine an event
+        # can be dropped on the way, and the status line then counts it (a gap in the events' seq).
         shown_log, recorded_log = page.data("event-log"), recorded_events(tmp_path / "run")
-        assert logged_events(shown_log, 9.0) == logged_events(recorded_log, 9.0)
+        shown, recorded = logged_events(shown_log, 9.0), logged_events(recorded_log, 9.0)
+        missing = recorded - shown
+        assert not shown - recorded, "the page logs only what the record has"
+        assert missing.total() <= int(page.status().get("events lost", "0")), (missing, page.status())
     finally:
         telemetry.close()
     print(f"\nlive, real time: page behind the rig by median {1000 * statistics.median(lags):.0f} ms, "
@@ -308,6 +313,22 @@ def test_a_record_replayed(browser, processes, record, pictures):
 
 
 # -- what a page holds, and bad input -------------------------------------------------------------
+
+
+def test_events_lost_on_the_way_are_counted_and_shown():
+    """Gaps in the events' seq (the rig publishes without waiting: an event can be dropped) are
+    counted, shown on the status line, and start again from nothing with the rig's next run."""
+    from rig.dashboard.live import RigFeed
+    from rig.dashboard.status import status_items
+
+    feed = RigFeed("gaps")
+    for seq in (4, 5, 7, 10):  # joined at 4 (not a loss): 6, 8 and 9 did not come
+        feed.on_sample("events", json.dumps({"t": seq / 10, "seq": seq, "source": "rig", "name": "x"}).encode())
+    assert feed.events_lost == 3 and len(feed.events.upto(10.0)) == 4
+    assert ("events lost", "3") in [item[:2] for item in status_items(feed.status(1.0), "running")]
+    feed.on_sample("events", json.dumps({"t": 0.0, "seq": 0, "source": "rig", "name": "run_start"}).encode())
+    assert feed.events_lost == 0, "the same rig started again"
+    assert "events lost" not in [item[0] for item in status_items(feed.status(0.0), "running")]
 
 
 def test_an_hour_of_telemetry_holds_no_more_than_a_window():
@@ -431,4 +452,6 @@ def test_the_dashboard_bench_reads_the_lag_in_a_real_browser(browser):
     assert r["plant_rows_in_order"] and r["plant_rows_held"] <= r["plant_rows_bound"], r
     assert r["rig_alone"]["seconds"] > 0 and r["memory_end"]["browser_heap_mb"] > 0
     assert r["browser_alone"]["updates_per_s"] > 0 and r["browser_alone"]["cpu_per_update_ms"] > 0, r
+    beside = r["beside_slow_tab"]  # flow control: the slow tab gets fewer updates, the page is not held to its pace
+    assert 0 < beside["slow_tab_updates_per_s"] < beside["page_updates_per_s"], r
     assert r["console_errors"] == []

@@ -152,10 +152,16 @@ def run_dashboard_bench(plan: DashboardPlan, log: Any = lambda m: None) -> dict[
         slow.hold(holder, SLOW_TAB_BUSY)
         caught_up["slow_tab_opened_s"] = catch_up(page, feed)
         log(f"reading the lag for {plan.measure_s / 2:g} s, {SLOW_TAB}")
-        first, cpu_beside, slow_updates = len(feed.timing), renderer_cpu_s(b), slow.updates()
+        first, cpu_beside, slow_updates, page_updates = (
+            len(feed.timing),
+            renderer_cpu_s(b),
+            slow.updates(),
+            page.updates(),
+        )
         beside = measure_lag(page, feed, plan.measure_s / 2)
         timing_beside = feed.timing[first:]
         cpu_beside, slow_updates = renderer_cpu_s(b) - cpu_beside, slow.updates() - slow_updates
+        page_updates = page.updates() - page_updates
 
         shown = page.data("plant")["t"]
         memory_end = {"browser_heap_mb": page.heap_bytes() / 1e6, "server_rss_mb": rss_mb(server)}
@@ -179,6 +185,7 @@ def run_dashboard_bench(plan: DashboardPlan, log: Any = lambda m: None) -> dict[
             "cpu_share": cpu / (plan.measure_s / 2),
         },
         "beside_slow_tab": {
+            "page_updates_per_s": page_updates / (plan.measure_s / 2),
             "slow_tab_updates_per_s": slow_updates / (plan.measure_s / 2),
             "renderers_cpu_share": cpu_beside / (plan.measure_s / 2),
         },
@@ -230,8 +237,8 @@ def dashboard_table(r: dict[str, Any]) -> str:
 
     def slow_line(b: dict[str, Any]) -> str:
         return (
-            f"  beside the slow tab: it got {b['slow_tab_updates_per_s']:.1f} updates a second, "
-            f"both tabs' CPU {100 * b['renderers_cpu_share']:.0f} % of a core"
+            f"  beside the slow tab: the page got {b['page_updates_per_s']:.1f} updates a second, the slow tab "
+            f"{b['slow_tab_updates_per_s']:.1f}; both tabs' CPU {100 * b['renderers_cpu_share']:.0f} % of a core"
         )
 
     def caught_line(c: dict[str, float]) -> str:

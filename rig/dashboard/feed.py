@@ -31,6 +31,7 @@ class Status:
     bus_load: float | None  # fraction of the bitrate
     faults: tuple[str, ...]
     controller: str
+    events_lost: int = 0  # events that did not come (gaps in their seq): the log is short of them
 
 
 class Feed:
@@ -50,6 +51,7 @@ class Feed:
         self.bus = Rolling(BUS_COLUMNS, CAPACITY // 100)
         self.controllers: dict[str, Rolling] = {}
         self.events = EventLog()
+        self.events_lost = 0
 
     def end_time(self) -> float:
         """The simulated time of the last plant sample (0 before the first)."""
@@ -71,6 +73,7 @@ class Feed:
             bus_load=bus["load"] if bus else None,
             faults=tuple(state.faults),
             controller=state.controller,
+            events_lost=self.events_lost,
         )
 
     def row(self) -> dict[str, Any]:

@@ -91,6 +91,10 @@ class RigFeed(Feed):
         if restarted:
             self.new_run()
         if isinstance(seq, int):
+            if key == "events" and key in self._last_seq:
+                # the rig publishes without waiting (congestion control DROP): an event can be
+                # dropped on the way, and the page says so rather than show a log that is short
+                self.events_lost += max(seq - self._last_seq[key] - 1, 0)
             self._last_seq[key] = seq
         values = msg.get("values") or {}
         if key == "plant":

@@ -81,4 +81,5 @@ def status_items(s: Status, rig: str) -> list[tuple[str, str, str]]:
         ("controller", s.controller, CONTROLLER_COLOURS.get(s.controller, BAD)),
         ("rig", rig, BAD if rig == "ended" else DARK),
         ("faults", ", ".join(s.faults) if s.faults else "none", BAD if s.faults else DARK),
+        *([("events lost", str(s.events_lost), WARN)] if s.events_lost else []),
     ]
