@@ -16,6 +16,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+import signal
 import socket
 import statistics
 import subprocess
@@ -804,3 +805,35 @@ def test_a_node_in_its_own_process_publishes_its_internals_to_the_rig(schemas: d
     assert seqs == sorted(seqs) and got[0]["values"]["k"] is None, "NaN is sent as null"
     with pytest.raises(NodeTelemetryError, match="cannot be a key chunk"):
         NodeTelemetry("a b", ["tcp/127.0.0.1:1"])
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "sigterm"])
+def test_a_recorder_started_with_sigint_ignored_still_ends_on_a_signal_with_its_file(tmp_path: Path, sig) -> None:
+    """`wiprig telemetry --record` started as a shell's `cmd &` starts it (SIGINT ignored, which
+    Python honours by never raising KeyboardInterrupt) ends on Ctrl-C and on SIGTERM alike: exit
+    130 and a whole recording, its spool converted."""
+    out = tmp_path / "rec.csv"
+    with _Rig(17600, "rig-sig") as rig:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "rig.cli", "telemetry", "--connect", rig.tel.endpoints[0], "--record", str(out)],
+            cwd=ROOT,
+            env=ENV,
+            text=True,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN),  # noqa: PLW1509 - before exec only
+        )
+        spool = tmp_path / "rec.csv.partial.jsonl"
+        deadline = time.monotonic() + 60
+        while not (spool.exists() and spool.stat().st_size > 10_000):
+            assert time.monotonic() < deadline and proc.poll() is None, proc.communicate(timeout=5)
+            time.sleep(0.1)
+        proc.send_signal(sig)
+        try:
+            _, err = proc.communicate(timeout=30)
+        finally:
+            _stop(proc)
+    assert proc.returncode == 130, err[-2000:]
+    assert "interrupted" in err and not spool.exists(), err[-2000:]
+    with out.open() as f:
+        assert sum(r["key"] == "plant" for r in csv.DictReader(f)) > 10, "the samples recorded before the signal"

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import os
 import re
-import signal
 import socket
 from collections.abc import Iterator
 from contextlib import ExitStack, contextmanager
@@ -27,6 +26,7 @@ from rig.loop.master import BusLost, Master
 from rig.record.metrics import Metrics
 from rig.record.writer import RunRecord, claim_folder, run_folder
 from rig.scenario import Scenario, scenario_to_toml
+from rig.signals import handled
 from rig.telemetry.config import TelemetryConfig
 from rig.telemetry.publisher import NullTelemetry, Telemetry
 
@@ -144,13 +144,5 @@ def stop_on_signals(rig: Master) -> Iterator[None]:
             raise KeyboardInterrupt(f"signal {signum} (again)")
         rig.stop_signal = signum
 
-    try:
-        previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
-    except ValueError:  # not the main thread: leave signals alone
+    with handled(handler):
         yield
-        return
-    try:
-        yield
-    finally:
-        for s, h in previous.items():
-            signal.signal(s, h)

@@ -14,7 +14,7 @@ Zenoh JSON5 file instead (its connect / listen / mode stand unless given here).
 Recording: one row per sample with `rig`, `key` (plant, bus, controller/lqr...),
 `t`, `seq` and the sample's fields flattened with dots (values.alpha,
 ids.0x009.frames, details.scenario). Rows are spooled to FILE.partial.jsonl as
-they come and converted when the recording ends (Ctrl-C included), so a
+they come and converted when the recording ends (Ctrl-C and SIGTERM included), so a
 killed recorder leaves the spool to convert again with `--convert-spool`.
 """
 
@@ -29,10 +29,13 @@ import sys
 import threading
 import time
 from collections import Counter
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Self
 
 from rig.errors import TelemetryError
+from rig.signals import handled
 
 DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
 PERIODIC = ("plant", "inputs", "bus", "timing")  # what --once waits for (events and controllers if they come)
@@ -242,9 +245,10 @@ class Watcher:
 
     def run(self) -> int:
         try:
-            if self.args.once:
-                return self._once()
-            return self._live()
+            with ended_by_signals():
+                if self.args.once:
+                    return self._once()
+                return self._live()
         finally:
             for s in self._subs:
                 try:
@@ -328,6 +332,21 @@ class Watcher:
                     break
         view.update()
         return 0
+
+
+@contextmanager
+def ended_by_signals() -> Iterator[None]:
+    """Ctrl-C and SIGTERM end the watcher as a KeyboardInterrupt, whatever it inherited: started
+    from a shell's `cmd &`, a process has SIGINT ignored and Python then never raises it (a
+    `wiprig telemetry` started so by a test or a script ran on through its Ctrl-C), and SIGTERM's
+    default would end it without closing the recording. The rig's own run does the same
+    (rig.loop.run.stop_on_signals)."""
+
+    def interrupt(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt(f"signal {signum}")
+
+    with handled(interrupt):
+        yield
 
 
 def _scenario_name(session: Any, rig: str | None) -> str | None:
