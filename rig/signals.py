@@ -13,12 +13,12 @@ ENDING = (signal.SIGINT, signal.SIGTERM)  # Ctrl-C, and what a supervisor or `ki
 
 
 @contextmanager
-def handled(handler: Handler, signals: tuple[signal.Signals, ...] = ENDING) -> Iterator[None]:
-    """`handler` for `signals` inside the block, whatever the process inherited (a shell's `cmd &`
+def handled(handler: Handler) -> Iterator[None]:
+    """`handler` for Ctrl-C and SIGTERM inside the block, whatever the process inherited (a shell's `cmd &`
     starts it with SIGINT ignored); outside the main thread, where Python sets no handler, the
     signals are left as the caller has them."""
     try:
-        previous = {s: signal.signal(s, handler) for s in signals}
+        previous = {s: signal.signal(s, handler) for s in ENDING}
     except ValueError:  # not the main thread
         yield
         return

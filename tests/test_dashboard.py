@@ -213,8 +213,8 @@ def test_a_real_time_run_live(browser, processes, tmp_path):
 def test_lockstep_at_full_rate_changes_nothing_whoever_watches(browser, holder, processes, tmp_path, pictures):
     """A lockstep run publishes several times faster than real time: a page keeps up, a slow tab
     (its main thread held 95 % of the time: PageProbe.hold) and a tab closed mid-run slow neither
-    it nor the run, whose record
-    is the same, to the byte, as that of the same run with no dashboard."""
+    it nor the run, whose record is the same, to the byte, as that of the same run with no
+    dashboard."""
     zport, rig_id = free_port(), f"lock{os.getpid()}"
     url = dashboard(processes, "--connect", f"tcp/127.0.0.1:{zport}")
     page, slow = PageProbe(browser, url), PageProbe(browser, url)

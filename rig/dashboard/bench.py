@@ -106,10 +106,10 @@ def rig_timing(timing: list[dict[str, Any]]) -> dict[str, float | None]:
 
 def catch_up(page: PageProbe, feed: PlantFeed, timeout: float = 60.0) -> float:
     """Wait until the page is within TARGET_S of the rig for half a second (five readings in a
-    row); the wall seconds that took. A tab that
-    opens (the page's own, or another one in this browser: this machine's CPU, on which a
-    reader's own machine would not draw) makes the page fall behind for a few seconds; the
-    readings are of the page following the rig, and how long a catch-up took is reported."""
+    row); the wall seconds that took. A tab that opens (the page's own, or another one in this
+    browser, drawing on this machine's CPU where a reader's would use their own) makes the page
+    fall behind for a few seconds; the readings are of the page following the rig, and how long
+    each catch-up took is reported."""
     start = time.monotonic()
     page.wait(lambda: max(measure_lag(page, feed, 0.4) or [math.inf]) < TARGET_S, timeout=timeout,
               message=f"the page did not come within {TARGET_S} s of the rig in {timeout:g} s")  # fmt: skip

@@ -271,8 +271,7 @@ class Holder:
 
 def measure_lag(page: PageProbe, feed: PlantFeed, seconds: float, realtime: bool = True) -> list[float]:
     """How far the page is behind the rig, read ten times a second for `seconds` [wall s] (once
-    for 0):
-    in real time the rig's time now (`PlantFeed.sim_now`, which is wall seconds) minus the
+    for 0): in real time the rig's time now (`PlantFeed.sim_now`, which is wall seconds) minus the
     newest sample the page has; otherwise the newest sample this process received minus the
     page's (divide by the real-time factor for wall seconds). The rig's time is taken before
     and after the call into the browser and the two averaged: the page is read in between."""
