@@ -104,15 +104,21 @@ def rig_timing(timing: list[dict[str, Any]]) -> dict[str, float | None]:
     }
 
 
-def catch_up(page: PageProbe, feed: PlantFeed, timeout: float = 60.0) -> float:
-    """Wait until the page is within TARGET_S of the rig for half a second (five readings in a
-    row); the wall seconds that took. A tab that opens (the page's own, or another one in this
-    browser, drawing on this machine's CPU where a reader's would use their own) makes the page
-    fall behind for a few seconds; the readings are of the page following the rig, and how long
-    each catch-up took is reported."""
+CATCH_UP_S = 30.0  # how long the readings wait for the page to catch up before they are taken anyway [s]
+
+
+def catch_up(page: PageProbe, feed: PlantFeed, timeout: float = CATCH_UP_S) -> float | None:
+    """Wait until the page is within TARGET_S of the rig for 0.4 s of readings in a row; the wall
+    seconds that took, or None when it had not after `timeout`. A tab that opens (the page's own,
+    or another one in this browser, drawing on this machine's CPU where a reader's would use their
+    own) makes the page fall behind for a few seconds; the readings are of the page following the
+    rig, so they wait for that, but not forever: on a loaded machine the page may never get within
+    the target, and then the readings (which say so) are the answer, not an error."""
     start = time.monotonic()
-    page.wait(lambda: max(measure_lag(page, feed, 0.4) or [math.inf]) < TARGET_S, timeout=timeout,
-              message=f"the page did not come within {TARGET_S} s of the rig in {timeout:g} s")  # fmt: skip
+    deadline = start + timeout
+    while max(measure_lag(page, feed, 0.4) or [math.inf]) >= TARGET_S:
+        if time.monotonic() > deadline:
+            return None
     return time.monotonic() - start
 
 
@@ -241,10 +247,13 @@ def dashboard_table(r: dict[str, Any]) -> str:
             f"{b['slow_tab_updates_per_s']:.1f}; both tabs' CPU {100 * b['renderers_cpu_share']:.0f} % of a core"
         )
 
-    def caught_line(c: dict[str, float]) -> str:
+    def caught_line(c: dict[str, float | None]) -> str:
+        def after(s: float | None) -> str:
+            return f"not in {CATCH_UP_S:g} s" if s is None else f"{s:.1f} s"
+
         return (
-            f"  within {1000 * TARGET_S:.0f} ms of the rig before the readings: {c['page_opened_s']:.1f} s "
-            f"after the page opened, {c['slow_tab_opened_s']:.1f} s after the slow tab did"
+            f"  within {1000 * TARGET_S:.0f} ms of the rig before the readings: {after(c['page_opened_s'])} "
+            f"after the page opened, {after(c['slow_tab_opened_s'])} after the slow tab did"
         )
 
     m0, m1 = r["memory_start"], r["memory_end"]
