@@ -308,8 +308,33 @@ def test_a_record_replayed(browser, processes, record, pictures):
 
     page.page.get_by_text("play / ").click()
     page.wait(lambda: page.sim_time() > 7.0, timeout=10, message="play moves the replay on")
+    # rig.dashboard.template's script: while playing, fewer style recalculations an update with it
+    with_script = style_recalcs_per_update(page, 2.0)
+    page.page.evaluate(
+        "() => { const s = Bokeh.require('core/dom').InlineStyleSheet.prototype; s._update = s._update.unpatched }"
+    )
+    without = style_recalcs_per_update(page, 2.0)
+    assert with_script < without / 2, (with_script, without)
     page.page.get_by_text("play / ").click()
     assert page.errors == []
+
+
+def style_recalcs_per_update(page: PageProbe, seconds: float) -> float:
+    """How often the tab recomputed its styles per update it was sent, over `seconds` (Chromium's
+    `Performance` metrics: a count, whatever the machine's speed)."""
+    cdp = page.page.context.new_cdp_session(page.page)
+    try:
+        cdp.send("Performance.enable")
+        metric = "RecalcStyleCount"
+
+        def count() -> float:
+            return next(m["value"] for m in cdp.send("Performance.getMetrics")["metrics"] if m["name"] == metric)
+
+        before, updates = count(), page.updates()
+        time.sleep(seconds)
+        return (count() - before) / max(page.updates() - updates, 1)
+    finally:
+        cdp.detach()
 
 
 # -- what a page holds, and bad input -------------------------------------------------------------
@@ -411,6 +436,70 @@ def test_the_top_view_frames_the_path_and_seldom_moves():
         assert (xr.end - xr.start) / (yr.end - yr.start) == pytest.approx(ASPECT), "equal scales"
         frames.append((xr.start, xr.end, yr.start, yr.end))
     assert 1 < len(set(frames)) <= 10, "reframed as the robot drives off, not at every update"
+
+
+def test_the_time_plots_frame_what_they_show_and_seldom_move():
+    """Each time plot's y range is set by the server (the browser's auto-ranging gives new tick
+    labels, so a new layout, at nearly every update): over 40 s at ten updates a second, of a tilt
+    that rings down, a heading that ramps and a bus load that steps, every plot's range holds what
+    its lines show over the window, friction's holds 0 and 1 (sliding), and each plot is
+    reframed a few times, not at every update."""
+    from rig.dashboard.buffers import Rolling
+    from rig.dashboard.plots import PLOTS, TimePlots, lines_of, source_of
+    from rig.dashboard.signals import BUS_COLUMNS, PLANT_COLUMNS, RunSetup
+
+    plots, window = TimePlots(RunSetup), 10.0
+    plant, bus = Rolling(PLANT_COLUMNS, 60_000), Rolling(BUS_COLUMNS, 1_000)
+    commanded = Rolling(("t", "tau_L", "tau_R"), 60_000)  # the controller's own, larger than delivered
+    frames: dict[str, set[tuple[float, float]]] = {plot.name: set() for plot in PLOTS}
+    rng = np.random.default_rng(7)
+    for tick in range(400):
+        for i in range(10):  # 100 Hz
+            t = tick / 10 + i / 100
+            alpha = 0.1 * math.exp(-t / 8) * math.cos(3 * t) + 1e-4 * rng.standard_normal()
+            row = dict.fromkeys(PLANT_COLUMNS, 0.0) | {"t": t, "alpha": alpha, "theta": 0.05 * t, "v": 0.5,
+                                                       "tau_L": 2 * alpha, "tau_R": -2 * alpha, "friction_use": 0.1}  # fmt: skip
+            plant.append(row)
+            commanded.append({"t": t, "tau_L": 3 * alpha, "tau_R": -3 * alpha})
+        bus.append({"t": tick / 10, "load": 0.3 if tick % 50 < 25 else 0.1, "errors": 0})
+        t_end = tick / 10 + 0.09
+        plots.plant.show(plant, t_end, window, fresh=tick == 0)
+        plots.bus.show(bus, t_end, window, fresh=tick == 0)
+        plots.commanded.show(commanded, t_end, window, fresh=tick == 0)
+        plots.frame_y(t_end, window)
+        shown = {name: getattr(plots, name).shown(t_end, window) for name in ("plant", "bus", "commanded")}
+        for plot in PLOTS:
+            y = plots.y_ranges[plot.name]
+            for line in lines_of(plot):
+                values = shown[source_of(plot, line)][line.column]
+                if np.isfinite(values).any():
+                    assert y.start <= np.nanmin(values) and np.nanmax(values) <= y.end, (plot.name, line, tick)
+            assert y.end - y.start >= plot.min_span, plot.name
+            frames[plot.name].add((y.start, y.end))
+    friction = plots.y_ranges["friction"]
+    assert friction.start <= 0.0 and friction.end >= 1.0
+    assert all(len(frames[name]) >= 2 for name in ("tilt", "heading")), frames  # ringing down, ramping
+    assert all(len(f) <= 12 for f in frames.values()), f"reframed a few times, not at every update: {frames}"
+
+
+def test_strips_and_marks_are_hidden_while_there_are_none():
+    """An empty renderer costs a paint as a full one does: the fault strips and the event marks
+    are drawn only while there is a fault window or a marked event to draw."""
+    from rig.dashboard.plots import TimePlots
+    from rig.dashboard.signals import RunSetup
+
+    plots = TimePlots(RunSetup)
+    events = (plots.axis.faults, plots.axis.marks)
+    drawn = [r for f in plots.figures.values() for r in f.renderers if r.data_source in events]
+    assert len(drawn) == 2 * len(plots.figures) and not any(r.visible for r in drawn)
+    start = {"t": 0.0, "source": "rig", "name": "run_start", "details": {}}  # logged, not marked
+    plots.axis.show_events([start], 3.0, 10.0)
+    assert not any(r.visible for r in drawn)
+    fault = {"t": 2.0, "source": "faults", "name": "fault_start", "details": {"fault": "bus_off"}}
+    plots.axis.show_events([start, fault], 3.0, 10.0)
+    assert all(r.visible for r in drawn), (plots.axis.faults.data, plots.axis.marks.data)
+    plots.axis.show_events([start], 30.0, 10.0)  # a replay moved back before the fault
+    assert not any(r.visible for r in drawn)
 
 
 def test_bad_input_is_one_line_naming_it(record, tmp_path):

@@ -47,6 +47,7 @@ from rig.dashboard.plots import InternalsPlots, TimeAxis, TimePlots
 from rig.dashboard.robot import Extent, RobotPicture
 from rig.dashboard.signals import RunSetup
 from rig.dashboard.status import StatusLine
+from rig.dashboard.template import PAGE
 
 TICK_MS = 100
 DEFAULT_WINDOW = 10.0  # s
@@ -139,6 +140,7 @@ class Page:
         doc.add_root(column(title, rig_list, controls, self.status.figure, self.tabs, sizing_mode="stretch_width"))
         doc.add_root(self.ticks)  # drawn by nothing: a root of its own, so that it is synced
         doc.title = "wiprig dashboard"
+        doc.template = PAGE
         doc.add_periodic_callback(self.tick, TICK_MS)
 
     def _run_tab(self) -> row:
@@ -247,6 +249,7 @@ class Page:
         if commanding:
             self.plots.commanded.show(commanding[0], t_end, window, fresh)
         self.plots.axis.follow(t_end, window)
+        self.plots.frame_y(t_end, window)
         self.robot.show(feed.plant.latest(t_end), feed.setup, self._path(feed, t_end, window))
 
     @staticmethod

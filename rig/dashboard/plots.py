@@ -20,10 +20,13 @@ import numpy as np
 from bokeh.layouts import column, row
 from bokeh.models import ColumnDataSource, DataRange1d, Div, Range1d, Spacer
 from bokeh.models.layouts import Column
+from bokeh.models.ranges import Range
+from bokeh.models.renderers import GlyphRenderer
 from bokeh.plotting import figure
 
 from rig.dashboard.buffers import Columns, Rolling, stride_for
 from rig.dashboard.events import COLOURS, MARKED, fault_windows, kind
+from rig.dashboard.frames import frame, keeps
 from rig.dashboard.signals import BUS_COLUMNS, PLANT_COLUMNS, RunSetup, bus_view, plant_view
 
 MAX_POINTS = 1000  # points per line over a window, whatever the rate: the server decimates to it
@@ -50,6 +53,7 @@ class Plot:
     lines: tuple[Line, ...]
     min_span: float  # the y axis spans at least this much: noise around a constant is not a signal
     step: bool = False  # a value per period, drawn as steps (the bus load of the second before t)
+    include: tuple[float, ...] = ()  # values the y axis always shows (friction use: 0, and 1, sliding)
 
 
 PLOTS = (
@@ -86,7 +90,8 @@ PLOTS = (
         "friction use [1]",
         "plant",
         (Line("friction_use", "|F_lat| / (mu_static F_normal); 1: sliding", "#2ca02c"),),
-        1.05,
+        1.0,
+        include=(0.0, 1.0),
     ),
     Plot(
         "bus", "bus load [%]", "bus", (Line("load", "worst 100 ms window of each period", "#17becf"),), 10.0, step=True
@@ -135,6 +140,13 @@ class Lane:
         if len(cols["t"]):
             self.source.stream(dict(self.view(cols)), rollover=self._rollover)
 
+    def shown(self, t_end: float, window: float) -> Mapping[str, Any]:
+        """The columns over the window ending at t_end, as they were sent (empty before the first show)."""
+        if self._buffer is None:
+            return {}
+        _, cols = self._buffer.read(t_from=t_end - window, t_to=t_end, stride=self._key[0])
+        return self.view(cols)
+
 
 class TimeAxis:
     """The time axis of a group of plots (a rolling window, moved by the page), with the
@@ -146,16 +158,18 @@ class TimeAxis:
         self.faults = ColumnDataSource({"start": [], "end": [], "fault": []}, name=f"fault-windows{suffix}")
         self._shown: tuple[Any, ...] = ()  # the marks as last sent
         self._windows: dict[str, list[Any]] = {}  # the fault windows as last sent
+        self._drawn: list[tuple[GlyphRenderer, ColumnDataSource]] = []  # the strips and spans, and what they draw
 
     def figure(
-        self, y_label: str, height: int, name: str, min_span: float | None = None, time_labels: bool = True
+        self, y_label: str, height: int, name: str, y_range: Range | None = None, time_labels: bool = True
     ) -> figure:
-        """A plot on this axis; with `time_labels` False, its time grid without the axis itself
-        (the plots above the bottom one of a stack: an axis is measured again at every paint)."""
+        """A plot on this axis (its y range auto, in the browser, unless given); with `time_labels`
+        False, its time grid without the axis itself (the plots above the bottom one of a stack: an
+        axis is measured again at every paint)."""
         p = figure(
             height=height,
             x_range=self.x_range,
-            y_range=DataRange1d(min_interval=min_span),
+            y_range=y_range or DataRange1d(),
             sizing_mode="stretch_width",
             tools="",
             toolbar_location=None,
@@ -168,9 +182,20 @@ class TimeAxis:
         p.yaxis.major_label_text_font_size = "10px"
         if time_labels:
             p.xaxis.major_label_text_font_size = "10px"
-        p.vstrip(x0="start", x1="end", source=self.faults, fill_color=COLOURS["fault"], fill_alpha=0.12, line_alpha=0)
-        p.vspan(x="t", source=self.marks, line_color="colour", line_width=1.2, line_alpha=0.8)
+        strips = p.vstrip(x0="start", x1="end", source=self.faults, fill_color=COLOURS["fault"], fill_alpha=0.12,
+                          line_alpha=0)  # fmt: skip
+        spans = p.vspan(x="t", source=self.marks, line_color="colour", line_width=1.2, line_alpha=0.8)
+        self._drawn += [(strips, self.faults), (spans, self.marks)]
+        self._hide_empty()
         return p
+
+    def _hide_empty(self) -> None:
+        """Strips and spans with nothing to draw are hidden: the browser paints every visible
+        renderer of a plot at each update, empty or not, and restyles it first (docs/dashboard.md)."""
+        for renderer, source in self._drawn:
+            shown = len(next(iter(source.data.values()), ())) > 0
+            if renderer.visible != shown:
+                renderer.visible = shown
 
     def follow(self, t_end: float, window: float) -> None:
         """The window ending at t_end (from 0 until the run is a window long)."""
@@ -194,6 +219,7 @@ class TimeAxis:
         if windows != self._windows:
             self._windows = windows
             self.faults.data = windows
+        self._hide_empty()
 
 
 class TimePlots:
@@ -209,6 +235,7 @@ class TimePlots:
         self.plant = Lane(self.sources["plant"], lambda cols: plant_view(cols, setup()))
         self.bus = Lane(self.sources["bus"], bus_view)
         self.commanded = Lane(self.sources["commanded"], lambda cols: {c: cols[c] for c in ("t", "tau_L", "tau_R")})
+        self.y_ranges = {plot.name: Range1d(*frame(0.0, 0.0, plot.min_span)) for plot in PLOTS}
         self.figures = {plot.name: self._draw(plot) for plot in PLOTS}
         self.figures["bus"].xaxis.axis_label = "simulated time [s]"
         self.figures["friction"].line(x=[-1e9, 1e9], y=[1.0, 1.0], color="#2ca02c", line_dash="dotted")
@@ -217,10 +244,10 @@ class TimePlots:
 
     def _draw(self, plot: Plot) -> figure:
         p = self.axis.figure(
-            plot.y_label, PLOT_HEIGHT, f"plot-{plot.name}", plot.min_span, time_labels=plot is PLOTS[-1]
+            plot.y_label, PLOT_HEIGHT, f"plot-{plot.name}", self.y_ranges[plot.name], time_labels=plot is PLOTS[-1]
         )
         for line in lines_of(plot):
-            source = self.sources["commanded" if line in COMMANDED else plot.source]
+            source = self.sources[source_of(plot, line)]
             style = {"color": line.colour, "line_dash": line.dash, "line_width": 1.5}
             if plot.step:
                 p.step("t", line.column, source=source, mode="before", **style)
@@ -228,9 +255,31 @@ class TimePlots:
                 p.line("t", line.column, source=source, **style)
         return p
 
+    def frame_y(self, t_end: float, window: float) -> None:
+        """Each plot's y range, set here (rig.dashboard.frames): around what its lines show over
+        the window, moved only when that leaves it or shrinks to a small part of it."""
+        shown = {"plant": self.plant, "bus": self.bus, "commanded": self.commanded}
+        cols = {name: lane.shown(t_end, window) for name, lane in shown.items()}
+        for plot in PLOTS:
+            values = [np.asarray(plot.include, dtype=float)]
+            values += [cols[source_of(plot, line)].get(line.column, np.empty(0)) for line in lines_of(plot)]
+            finite = np.concatenate(values)
+            finite = finite[np.isfinite(finite)]
+            if not len(finite):
+                continue
+            lo, hi, y = float(finite.min()), float(finite.max()), self.y_ranges[plot.name]
+            if not keeps(lo, hi, y.start, y.end, plot.min_span):
+                start, end = frame(lo, hi, plot.min_span, old=(y.start, y.end))
+                y.update(start=start, end=end)
+
 
 def lines_of(plot: Plot) -> tuple[Line, ...]:
     return plot.lines + (COMMANDED if plot.name == "torque" else ())
+
+
+def source_of(plot: Plot, line: Line) -> str:
+    """The name of the source a plot's line draws from."""
+    return "commanded" if line in COMMANDED else plot.source
 
 
 def key_html() -> str:

@@ -21,20 +21,14 @@ import numpy as np
 from bokeh.models import ColumnDataSource, Range1d
 from bokeh.plotting import figure
 
+from rig.dashboard.frames import frame, keeps
 from rig.dashboard.signals import DEG, RunSetup
 
 BODY, WHEEL, GROUND = "#1f77b4", "#333333", "#8c6d31"
 SIDE_FRAME = (380, 300)  # px; the side view's data ranges keep these proportions (equal scales)
 SPOKES = 4
 ASPECT = SIDE_FRAME[0] / SIDE_FRAME[1]  # the top view's width over its height, in metres as in pixels
-TOP_USE, TOP_FILL = 0.7, 0.2  # a new top frame: the path spans 70 % of it; kept while it spans 20 % or more
 Extent = tuple[float, float, float, float]  # x_min, x_max, y_min, y_max [m]
-
-
-def round_up(x: float) -> float:
-    """The next of 1, 2, 5 times a power of ten at or above x (x > 0): round frame sizes."""
-    decade = 10 ** math.floor(math.log10(x))
-    return next(m * decade for m in (1, 2, 5, 10) if m * decade >= x * (1 - 1e-9))
 
 
 class RobotPicture:
@@ -119,13 +113,13 @@ class RobotPicture:
         pad = setup.track + 2 * setup.r_wheel  # the robot's own size around the path
         x0, x1, y0, y1 = x0 - pad, x1 + pad, y0 - pad, y1 + pad
         xr, yr = self.top_view.x_range, self.top_view.y_range
-        inside = xr.start <= x0 and x1 <= xr.end and yr.start <= y0 and y1 <= yr.end
-        if inside and max(x1 - x0, (y1 - y0) * ASPECT) > TOP_FILL * (xr.end - xr.start):
+        y_as_x = (y1 - y0) * ASPECT  # the path's height in the view's width (equal scales)
+        if keeps(x0, x1, xr.start, xr.end, y_as_x) and yr.start <= y0 and y1 <= yr.end:
             return
-        half = round_up(max(x1 - x0, (y1 - y0) * ASPECT) / 2 / TOP_USE)
-        cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
-        xr.update(start=cx - half, end=cx + half)
-        yr.update(start=cy - half / ASPECT, end=cy + half / ASPECT)
+        start, end = frame(x0, x1, y_as_x, old=(xr.start, xr.end))
+        half_height, cy = (end - start) / 2 / ASPECT, (y0 + y1) / 2
+        xr.update(start=start, end=end)
+        yr.update(start=cy - half_height, end=cy + half_height)
 
     def _fit(self, setup: RunSetup) -> None:
         """Side view ranges for this robot's size, with equal scales on both axes."""
