@@ -11,9 +11,11 @@ The modules, in the order the data flows through them:
     events.py    what an event means to the page: its kind, its colour, the state it leaves
     signals.py   from the rig's numbers to what the plots draw: units, references
     plots.py     the time plots and the controller's internals, each group on one time axis
+    frames.py    axis ranges the server sets and moves seldom (the time plots' y, the top view)
     status.py    the status line, drawn on a canvas
     robot.py     the picture of the robot: a side view at its tilt, a top view of its path
     page.py      one browser tab: its layout and the tick that brings it up to date
+    template.py  the page's HTML: Bokeh's, and a script that makes BokehJS restyle less
     server.py    the Bokeh server that serves a page to each tab
 
 And to look at a page from outside, as its reader does:
