@@ -95,6 +95,13 @@ def claim_folder(folder: Path) -> Path:
     return folder
 
 
+def column(values: np.ndarray) -> pa.Array:
+    """A float64 Arrow array over a contiguous numpy column, sharing its memory. Built from its
+    buffer rather than with `pa.array`, which imports pandas to ask whether the column is one of
+    its types: 0.3 s at the first block of every run process, 8 s in the emulated vcan guest."""
+    return pa.Array.from_buffers(pa.float64(), len(values), [None, pa.py_buffer(np.ascontiguousarray(values))])
+
+
 class RunRecord:
     """Writes one run's folder. `columns` are the plant.csv columns after `time` (FMU
     inputs then outputs, as the master passes their values to `plant_row`). `background`
@@ -189,7 +196,7 @@ class RunRecord:
 
     def _write_block(self, block: np.ndarray) -> None:
         table = pa.Table.from_arrays(
-            [pa.array(block[:, i]) for i in range(block.shape[1])], names=["time", *self.columns]
+            [column(block[:, i]) for i in range(block.shape[1])], names=["time", *self.columns]
         )
         sink = pa.BufferOutputStream()
         pacsv.write_csv(table, sink, write_options=_ROWS_ONLY)
