@@ -341,16 +341,18 @@ def style_recalcs_per_update(page: PageProbe, seconds: float) -> float:
 
 
 def test_events_lost_on_the_way_are_counted_and_shown():
-    """Gaps in the events' seq (the rig publishes without waiting: an event can be dropped) are
-    counted, shown on the status line, and start again from nothing with the rig's next run."""
+    """Gaps in the events' seq (the rig publishes without waiting: an event can be dropped), and
+    the events before the first that came (a run's count from 0: published before the
+    dashboard's subscription reached the rig), are counted, shown on the status line, and start
+    again from nothing with the rig's next run."""
     from rig.dashboard.live import RigFeed
     from rig.dashboard.status import status_items
 
     feed = RigFeed("gaps")
-    for seq in (4, 5, 7, 10):  # joined at 4 (not a loss): 6, 8 and 9 did not come
+    for seq in (4, 5, 7, 10):  # 0 to 3 came before the subscription; 6, 8 and 9 did not come
         feed.on_sample("events", json.dumps({"t": seq / 10, "seq": seq, "source": "rig", "name": "x"}).encode())
-    assert feed.events_lost == 3 and len(feed.events.upto(10.0)) == 4
-    assert ("events lost", "3") in [item[:2] for item in status_items(feed.status(1.0), "running")]
+    assert feed.events_lost == 7 and len(feed.events.upto(10.0)) == 4
+    assert ("events lost", "7") in [item[:2] for item in status_items(feed.status(1.0), "running")]
     feed.on_sample("events", json.dumps({"t": 0.0, "seq": 0, "source": "rig", "name": "run_start"}).encode())
     assert feed.events_lost == 0, "the same rig started again"
     assert "events lost" not in [item[0] for item in status_items(feed.status(0.0), "running")]

@@ -91,10 +91,13 @@ class RigFeed(Feed):
         if restarted:
             self.new_run()
         if isinstance(seq, int):
-            if key == "events" and key in self._last_seq:
+            if key == "events":
                 # the rig publishes without waiting (congestion control DROP): an event can be
-                # dropped on the way, and the page says so rather than show a log that is short
-                self.events_lost += max(seq - self._last_seq[key] - 1, 0)
+                # dropped on the way, and the page says so rather than show a log that is short.
+                # The run's events count from 0: those before the first that came were published
+                # before this subscription reached the rig (the rig's first events race the
+                # dashboard's discovery of it) or before the dashboard started; the log lacks them too.
+                self.events_lost += max(seq - self._last_seq.get(key, -1) - 1, 0)
             self._last_seq[key] = seq
         values = msg.get("values") or {}
         if key == "plant":
