@@ -484,6 +484,29 @@ def test_the_time_plots_frame_what_they_show_and_seldom_move():
     assert all(len(f) <= 12 for f in frames.values()), f"reframed a few times, not at every update: {frames}"
 
 
+def test_a_frame_is_round_holds_its_data_and_leaves_room_ahead():
+    """rig.dashboard.frames: a new frame's size is 1, 2 or 5 times a power of ten at or above the
+    span over USE; data that left through one side gets room on that side; a single value, or
+    data that is not a number, never makes a frame of no size or an error."""
+    from rig.dashboard.frames import USE, frame, keeps
+
+    for lo, hi, min_span in ((0.0, 0.3, 1.0), (-3.2, 7.9, 0.0), (1e-4, 3e-4, 0.0), (2.0, 2.0, 0.0)):
+        start, end = frame(lo, hi, min_span)
+        size = end - start
+        assert start <= lo and hi <= end and size > 0, (lo, hi, start, end)
+        mantissa = size / 10 ** math.floor(math.log10(size))
+        assert any(mantissa == pytest.approx(m) for m in (1, 2, 5)), size
+        if hi > lo:
+            assert max(hi - lo, min_span) / USE <= size * (1 + 1e-9), "at least the span over USE"
+            assert keeps(lo, hi, start, end, min_span), "a new frame keeps its own data"
+    up = frame(5.0, 9.0, old=(0.0, 8.0))  # a ramp left through the top: the room is above it
+    assert up[1] - 9.0 > 5.0 - up[0]
+    down = frame(-9.0, -5.0, old=(-8.0, 0.0))
+    assert -9.0 - down[0] > down[1] - (-5.0)
+    assert not keeps(0.0, 0.1, -10.0, 10.0), "data shrunk to a small part of its frame (under FILL of it)"
+    assert keeps(math.nan, 1.0, 0.0, 0.5), "data that is not a number keeps the frame"
+
+
 def test_strips_and_marks_are_hidden_while_there_are_none():
     """An empty renderer costs a paint as a full one does: the fault strips and the event marks
     are drawn only while there is a fault window or a marked event to draw."""

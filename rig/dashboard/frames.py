@@ -36,7 +36,8 @@ def frame(lo: float, hi: float, min_span: float = 0.0, old: tuple[float, float] 
     span (at least min_span) over USE: centred on the data, unless the data left the `old` frame
     through one side only (a heading that ramps, a robot driving off), where the new one has the
     data at its other side, its room ahead of the data, so it is kept for longer."""
-    size = round_up(max(hi - lo, min_span) / USE)
+    span = max(hi - lo, min_span)
+    size = round_up(span / USE) if span > 0 else 1.0  # a single value, no floor: a frame of 1 around it
     margin = MARGIN * size
     if old is not None and hi > old[1] and lo >= old[0]:
         return lo - margin, lo - margin + size
