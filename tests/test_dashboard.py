@@ -306,8 +306,11 @@ def test_a_record_replayed(browser, processes, record, pictures):
     assert min(page.data("bus")["load"]) == 0.0, "the bus load falls to nothing while the bus is off"
     page.screenshot(pictures / "replay.png")
 
+    # Play from 1 s: the 12 s record then plays for 11 wall seconds, whatever the machine's speed
+    # (play is paced by the wall clock), and both counts below are taken while it moves.
+    page.set("replay-time", 1.0)
+    page.wait(lambda: page.sim_time() == 1.0, message="the page at 1 s")
     page.page.get_by_text("play / ").click()
-    page.wait(lambda: page.sim_time() > 7.0, timeout=10, message="play moves the replay on")
     # rig.dashboard.template's script: while playing, fewer style recalculations an update with it
     with_script = style_recalcs_per_update(page, 2.0)
     page.page.evaluate(
@@ -315,6 +318,7 @@ def test_a_record_replayed(browser, processes, record, pictures):
     )
     without = style_recalcs_per_update(page, 2.0)
     assert with_script < without / 2, (with_script, without)
+    page.wait(lambda: page.sim_time() > 7.0, timeout=10, message="play moves the replay on")
     page.page.get_by_text("play / ").click()
     assert page.errors == []
 
