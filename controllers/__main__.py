@@ -22,10 +22,14 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
-from can_dbc.bus import open_bus
-from can_dbc.errors import WiprigError
-from controllers.config import RESOLVED_HEADER, NodeConfig, build_node
-from controllers.laws import law_argument
+from can_dbc.mf4 import import_can_without_mf4
+
+import_can_without_mf4()  # before the imports below import python-can: a second less of start-up (can_dbc/mf4.py)
+
+from can_dbc.bus import open_bus  # noqa: E402
+from can_dbc.errors import WiprigError  # noqa: E402
+from controllers.config import RESOLVED_HEADER, NodeConfig, build_node  # noqa: E402
+from controllers.laws import law_argument  # noqa: E402
 
 DEFAULT_CONNECT = "tcp/127.0.0.1:7447"  # the rig's default Zenoh endpoint
 

@@ -369,6 +369,38 @@ def test_an_mf4_bus_log_decodes_with_cantools_and_agrees_with_the_plant(tmp_path
             assert turns == pytest.approx(phi / (2 * math.pi), abs=1 / 8192 + slack + 1e-9), (side, t)
 
 
+# The command line in a process of its own, as `wiprig` starts: one command that imports python-can
+# (asammdf kept out of it: can_dbc/mf4.py), then a run that logs MF4; what it saw, as JSON.
+MF4_CLI = """
+import contextlib, io, json, sys
+from rig.cli import main
+
+with contextlib.redirect_stdout(io.StringIO()):
+    main(["scenario", "default"])
+seen = {"can": "can" in sys.modules, "asammdf": "asammdf" in sys.modules}
+seen["status"] = main(["run", "--duration", "0.3", "--no-telemetry", "--set", "bus.log_format='mf4'", "--out", sys.argv[1]])
+from rig.record.reader import RunReader
+
+seen["frames"] = sum(len(s) for s in RunReader(sys.argv[1]).frames.values())
+print(json.dumps(seen))
+"""
+
+
+def test_the_command_line_starts_without_asammdf_and_still_writes_and_reads_mf4(tmp_path: Path) -> None:
+    """asammdf (with pandas and sympy: a second of every start-up) is not loaded with python-can in a
+    command-line process, and a run there that logs MF4 still leaves a bus log that reads back:
+    every frame the summary counts, decoded by name."""
+    out = tmp_path / "run"
+    p = subprocess.run(
+        [sys.executable, "-c", MF4_CLI, str(out)], capture_output=True, text=True, timeout=300, check=False
+    )
+    assert p.returncode == 0, p.stderr[-3000:]
+    seen = json.loads(p.stdout.strip().splitlines()[-1])
+    assert seen["can"] and not seen["asammdf"] and seen["status"] == 0, seen
+    frames = json.loads((out / "summary.json").read_text())["frames"]
+    assert seen["frames"] == frames > 100, (seen, frames)
+
+
 # -- tracking figures of a run that ends before they are counted ---------------------------------------
 
 

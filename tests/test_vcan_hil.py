@@ -8,8 +8,8 @@ suite is kept to what only a real kernel shows (tests/vcan), and its time
 limit is INNER_BUDGET_S scaled by the guest's measured slowdown (scripts/vcan-run times a small
 benchmark at boot). Inside the guest python-can's optional MF4 support is kept out (a stub
 `asammdf` on PYTHONPATH, tests/vcan/guest_path): importing asammdf, which brings pandas and
-sympy, costs about 40 s in every process there, and these tests log BLF. The inner pytest runs
-with -v, so a time-out names the test that was running.
+sympy, costs about 40 s in every process there, and these tests log BLF (tests/vcan_guest.py). The
+inner pytest runs with -v, so a time-out names the test that was running.
 """
 
 from __future__ import annotations
@@ -22,9 +22,9 @@ import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import pytest
+from vcan_guest import guest_env
 
 REPO = Path(__file__).resolve().parent.parent
-GUEST_PATH = REPO / "tests" / "vcan" / "guest_path"
 # s from boot to the inner suite's end at the reference guest speed: about twice what it takes
 # on a quiet 2-core machine (715 s at a measured slowdown of 1.19, 600 s at the reference speed:
 # the README's HIL file takes 7.5 min of it); scripts/vcan-run multiplies it by the guest's
@@ -62,11 +62,8 @@ def test_vcan_suite_passes_on_a_real_kernel(tmp_path):
         "-v -o console_output_style=times "
         f"-m vcan tests/vcan --junitxml={junit}"
     )
-    pythonpath = os.pathsep.join(p for p in (str(GUEST_PATH), os.environ.get("PYTHONPATH")) if p)
     env = {
-        **os.environ,
-        "PYTHONPATH": pythonpath,
-        "VCAN_RUN_ENV": "PYTHONPATH",
+        **guest_env(os.environ),
         "VCAN_RUN_TIMEOUT": os.environ.get("VCAN_RUN_TIMEOUT", str(INNER_BUDGET_S)),
         "VCAN_RUN_SCALE_MAX": os.environ.get("VCAN_RUN_SCALE_MAX", str(SCALE_MAX)),
         "VCAN_RUN_VERBOSE": "1",  # the guest's stages, its benchmark and time limit, on stderr

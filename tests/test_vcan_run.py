@@ -24,6 +24,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
+from vcan_guest import guest_env
 
 pytestmark = pytest.mark.vcan_guest
 
@@ -111,11 +112,8 @@ def infrastructure_reason(stderr: str) -> str:
 @pytest.fixture(scope="module")
 def inside() -> Run:
     """The one run of INSIDE under scripts/vcan-run."""
-    env = dict(
-        os.environ,
-        WIPRIG_VCAN_PROBE=PROBE,
-        WIPRIG_VCAN_UNLISTED="must not be passed",
-        VCAN_RUN_ENV=(os.environ.get("VCAN_RUN_ENV", "") + " WIPRIG_VCAN_PROBE").strip(),
+    env = guest_env(
+        {**os.environ, "WIPRIG_VCAN_PROBE": PROBE, "WIPRIG_VCAN_UNLISTED": "must not be passed"}, "WIPRIG_VCAN_PROBE"
     )
     env.setdefault("VCAN_RUN_TIMEOUT", "600")
     t0 = time.monotonic()

@@ -15,6 +15,7 @@ import importlib
 import signal
 import sys
 
+from can_dbc.mf4 import import_can_without_mf4
 from rig.errors import WiprigError
 
 COMMANDS = (
@@ -52,6 +53,7 @@ def main(argv: list[str] | None = None) -> int:
     # an object with no file descriptor (pytest's capsys), which faulthandler cannot write to.
     if sys.__stderr__ is not None:
         faulthandler.register(signal.SIGUSR1, file=sys.__stderr__, all_threads=True)
+    import_can_without_mf4()  # a second less of start-up for every command (can_dbc/mf4.py)
     argv = sys.argv[1:] if argv is None else argv
     p = parser(argv)
     p.add_argument("--debug", action="store_true", help="show the traceback of an error, not just its message")

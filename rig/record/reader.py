@@ -32,6 +32,7 @@ import cantools
 import numpy as np
 
 from can_dbc.codec import rig_database
+from can_dbc.mf4 import load_mf4
 from rig.devices.decoders import FrameDecoder
 from rig.devices.profiles import PROFILES
 from rig.scenario import Scenario, load_scenario
@@ -137,6 +138,8 @@ class RunReader:
         log = next(self.folder.glob("bus.*"), None)
         if log is None:
             raise FileNotFoundError(f"no bus log (bus.blf, .asc or .mf4) in {self.folder}")
+        if log.suffix == ".mf4":
+            load_mf4()
         for msg in can.LogReader(str(log)):
             if msg.is_error_frame or msg.is_remote_frame:
                 continue

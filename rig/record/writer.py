@@ -58,6 +58,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.csv as pacsv
 
+from can_dbc.mf4 import load_mf4
 from rig.errors import RecordError, RecordFolderInUse
 from rig.record.files import LineFile, cut_bus_log, replace_file, write_error
 from rig.record.metrics import Metrics
@@ -141,6 +142,8 @@ class RunRecord:
             files.callback(self._worker.close)
             # The bus log first: its writer is the one that can be missing (mf4 needs asammdf).
             self.bus_log_path = self.folder / f"bus.{log_format}"
+            if log_format == "mf4":
+                load_mf4()
             try:
                 self._bus_log = can.Logger(str(self.bus_log_path))
                 # its header on disk now: a disk that fills before the first container still

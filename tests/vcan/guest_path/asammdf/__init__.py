@@ -1,4 +1,4 @@
-"""Not asammdf: tests/test_vcan_hil.py puts this folder first on the qemu guest's PYTHONPATH.
+"""Not asammdf: tests/vcan_guest.py puts this folder first on the qemu guest's PYTHONPATH.
 
 python-can imports asammdf (and with it pandas and sympy) at `import can` when it is installed,
 for its MF4 log format; in the emulated guest that costs about 40 s in every process. The vcan
