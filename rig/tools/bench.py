@@ -291,7 +291,11 @@ def scale_child(sim_s: float) -> None:
 
 
 def _scale_run(sim_s: float) -> dict[str, float]:
-    code = f"from rig.tools.bench import scale_child; scale_child({sim_s!r})"
+    # python-can without asammdf, as the CLI starts (can_dbc/mf4.py): the peak is the run's own
+    code = (
+        "from can_dbc.mf4 import import_can_without_mf4; import_can_without_mf4(); "
+        f"from rig.tools.bench import scale_child; scale_child({sim_s!r})"
+    )
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
     if p.returncode:
         raise BenchError(f"scale run of {sim_s} s failed ({p.returncode}): {p.stderr.strip()[-2000:]}")
