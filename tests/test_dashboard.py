@@ -31,6 +31,7 @@ import pytest
 from bench_run import bench_json
 
 from rig.dashboard.events import MARKED, kind
+from rig.dashboard.page import LOG_ROWS
 from rig.dashboard.probe import CHROMIUM, Holder, PageProbe, PlantFeed, WiprigProcess, free_port, measure_lag
 from rig.dashboard.probe import browser as open_browser
 from rig.record.reader import RunReader
@@ -128,12 +129,19 @@ def recorded_events(folder: Path) -> dict[str, list]:
     }
 
 
-def logged_events(log: dict[str, list], until: float) -> Counter[tuple[str, str]]:
-    """How often each (source, name) of the kinds marked on the plots occurs before `until`: a
-    live page may join after the run's start, and the controller's last words come after the
-    rig stopped publishing."""
+def logged_events(log: dict[str, list], until: float, after: float = -math.inf) -> Counter[tuple[str, str]]:
+    """How often each (source, name) of the kinds marked on the plots occurs after `after` and
+    before `until`: a live page may join after the run's start, and the controller's last words
+    come after the rig stopped publishing."""
     rows = zip(log["t"], log["source"], log["name"], strict=True)
-    return Counter((s, n) for t, s, n in rows if t < until and kind({"name": n}) in MARKED)
+    return Counter((s, n) for t, s, n in rows if after < t < until and kind({"name": n}) in MARKED)
+
+
+def log_starts(log: dict[str, list]) -> float:
+    """Where a page's event log reaches back to: it shows the newest LOG_ROWS events, so a full
+    one lacks what came before its oldest row (a loaded machine's run whose controller went stale
+    a hundred times logs some 1300 events); -inf while it holds every event."""
+    return min(log["t"]) if len(log["t"]) >= LOG_ROWS else -math.inf
 
 
 def record_rows(folder: Path) -> Callable[[float], dict[str, float]]:
@@ -198,7 +206,8 @@ def test_a_real_time_run_live(browser, processes, tmp_path):
         # The rig publishes without waiting (congestion control DROP): on a loaded machine an event
         # can be dropped on the way, and the status line then counts it (a gap in the events' seq).
         shown_log, recorded_log = page.data("event-log"), recorded_events(tmp_path / "run")
-        shown, recorded = logged_events(shown_log, 9.0), logged_events(recorded_log, 9.0)
+        since = log_starts(shown_log)
+        shown, recorded = logged_events(shown_log, 9.0, since), logged_events(recorded_log, 9.0, since)
         missing = recorded - shown
         assert not shown - recorded, "the page logs only what the record has"
         assert missing.total() <= int(page.status().get("events lost", "0")), (missing, page.status())
