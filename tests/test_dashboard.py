@@ -30,7 +30,7 @@ import numpy as np
 import pytest
 from bench_run import bench_json
 
-from rig.dashboard.events import MARKED, kind
+from rig.dashboard.events import LOG_LENGTH, MARKED, kind
 from rig.dashboard.page import LOG_ROWS
 from rig.dashboard.probe import CHROMIUM, Holder, PageProbe, PlantFeed, WiprigProcess, free_port, measure_lag
 from rig.dashboard.probe import browser as open_browser
@@ -137,11 +137,15 @@ def logged_events(log: dict[str, list], until: float, after: float = -math.inf) 
     return Counter((s, n) for t, s, n in rows if after < t < until and kind({"name": n}) in MARKED)
 
 
-def log_starts(log: dict[str, list]) -> float:
-    """Where a page's event log reaches back to: it shows the newest LOG_ROWS events, so a full
-    one lacks what came before its oldest row (a loaded machine's run whose controller went stale
-    a hundred times logs some 1300 events); -inf while it holds every event."""
-    return min(log["t"]) if len(log["t"]) >= LOG_ROWS else -math.inf
+def log_starts(shown: dict[str, list], recorded: dict[str, list]) -> float:
+    """How far back a live page's event log reaches: the dashboard keeps the newest LOG_LENGTH
+    events it received (of every kind) and the page shows the newest LOG_ROWS of those it logs.
+    A loaded machine's run whose controller went stale a hundred times records some 1300 events
+    (each episode disarms and arms both drives), and the oldest fall off: past the newest
+    LOG_LENGTH of the record (what was received is a part of it, so the page's kept events reach
+    back at least as far) and past the oldest row of a full log. -inf while every event is kept."""
+    kept = recorded["t"][-LOG_LENGTH] if len(recorded["t"]) > LOG_LENGTH else -math.inf
+    return max(kept, min(shown["t"]) if len(shown["t"]) >= LOG_ROWS else -math.inf)
 
 
 def record_rows(folder: Path) -> Callable[[float], dict[str, float]]:
@@ -206,7 +210,7 @@ def test_a_real_time_run_live(browser, processes, tmp_path):
         # The rig publishes without waiting (congestion control DROP): on a loaded machine an event
         # can be dropped on the way, and the status line then counts it (a gap in the events' seq).
         shown_log, recorded_log = page.data("event-log"), recorded_events(tmp_path / "run")
-        since = log_starts(shown_log)
+        since = log_starts(shown_log, recorded_log)
         shown, recorded = logged_events(shown_log, 9.0, since), logged_events(recorded_log, 9.0, since)
         missing = recorded - shown
         assert not shown - recorded, "the page logs only what the record has"

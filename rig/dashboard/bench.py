@@ -66,11 +66,13 @@ class DashboardPlan:
     measure_s: float  # readings are taken for this long [s], half with the page alone
 
 
-# The run outlasts the readings by far (it is stopped once they are taken): a reading after the
-# rig's end would count the time since its last sample as the page's lag. The readings go past
-# the page's rollover (a window and a half: 15 s) even when quick.
-DASHBOARD_FULL = DashboardPlan(run_s=120.0, settle_s=3.0, measure_s=70.0)
-DASHBOARD_QUICK = DashboardPlan(run_s=60.0, settle_s=2.0, measure_s=20.0)
+# The run outlasts the readings by far (it is stopped once they are taken, so its length costs
+# nothing): a reading after the rig's end would count the time since its last sample as the
+# page's lag. Before the readings come the start-up of the rig, the dashboard and the browser and
+# up to CATCH_UP_S of waiting (on a loaded machine, 60 s of run were too few for a quick bench).
+# The readings go past the page's rollover (a window and a half: 15 s) even when quick.
+DASHBOARD_FULL = DashboardPlan(run_s=300.0, settle_s=3.0, measure_s=70.0)
+DASHBOARD_QUICK = DashboardPlan(run_s=300.0, settle_s=2.0, measure_s=20.0)
 
 
 def rss_mb(pid: int) -> float:
