@@ -1,9 +1,11 @@
 """The environment the tests that boot a qemu guest (scripts/vcan-run) give it.
 
 python-can imports asammdf (and with it pandas and sympy) at `import can` when it is installed,
-for its MF4 log format. In the emulated guest that costs about 40 s in every Python process, and
-no guest test logs MF4, so every guest run puts tests/vcan/guest_path (an `asammdf` that refuses
-to import) first on the guest's PYTHONPATH: python-can there is as where asammdf is missing.
+for its MF4 log format: about 40 s in the emulated guest. `wiprig` and `python -m controllers`
+keep it out themselves (can_dbc/mf4.py), but the guest's pytest processes (the inner suite, the
+README's HIL file with the rig's plugin) and the probe import python-can directly, and no guest
+test logs MF4. So every guest run puts tests/vcan/guest_path (an `asammdf` that refuses to
+import) first on the guest's PYTHONPATH: python-can there is as where asammdf is missing.
 """
 
 from __future__ import annotations
