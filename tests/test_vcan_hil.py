@@ -8,8 +8,10 @@ suite is kept to what only a real kernel shows (tests/vcan), and its time
 limit is INNER_BUDGET_S scaled by the guest's measured slowdown (scripts/vcan-run times a small
 benchmark at boot). Inside the guest python-can's optional MF4 support is kept out (a stub
 `asammdf` on PYTHONPATH, tests/vcan/guest_path): importing asammdf, which brings pandas and
-sympy, costs about 40 s in every process there, and these tests log BLF (tests/vcan_guest.py). The
-inner pytest runs with -v, so a time-out names the test that was running.
+sympy, costs about 40 s in every process there, and these tests log BLF (tests/vcan_guest.py).
+The inner suite runs in two lanes side by side (the README's HIL file, and the rest), each in a
+network namespace with its own vcan0 (tests/vcan_guest.py: LANES); each lane prints a line when a
+test starts and pytest's -v line when it ends, so a time-out names the tests that were running.
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import pytest
-from vcan_guest import guest_env
+from vcan_guest import HIL_FILE_LANE, LANES, guest_env, lanes_command
 
 REPO = Path(__file__).resolve().parent.parent
 # s from boot to the inner suite's end at the reference guest speed: about twice what it takes
@@ -37,31 +39,32 @@ OUTCOME = re.compile(r"\b(PASSED|FAILED|ERROR|SKIPPED|XFAIL|XPASS)\b")
 CASES = {"lqr": "default", "pid": "default", "li-zhang": "li-zhang-2010", "dao": "dao-2019"}
 
 
-def inner_progress(output: str) -> tuple[list[str], str | None]:
-    """From the inner pytest's -v lines: (the tests that finished, with outcome and time; the
-    test that had started and not finished, if any)."""
-    done, running = [], None
+def inner_progress(output: str) -> tuple[list[str], list[str]]:
+    """From the lanes' output (`[LANE] started TEST`, then pytest's -v line `[LANE] TEST OUTCOME
+    TIME`): (the tests that finished, with lane, outcome and time; the tests that had started and
+    not finished)."""
+    done, running = [], {}
     for line in output.splitlines():
-        m = re.match(r"(tests/\S+::\S+)(.*)", line)
+        m = re.match(r"(\[[\w-]+\] )?(started )?(tests/\S+::\S+)(.*)", line)
         if not m:
             continue
-        if OUTCOME.search(m.group(2)):
+        lane, started, test, rest = m.groups()
+        if started:
+            running[test] = f"{lane or ''}{test}"
+        elif OUTCOME.search(rest):
             done.append(" ".join(line.split()))
-            running = None
-        else:
-            running = m.group(1)
-    return done, running
+            running.pop(test, None)
+    return done, list(running.values())
 
 
 @pytest.mark.vcan_guest
 def test_vcan_suite_passes_on_a_real_kernel(tmp_path):
-    junit = tmp_path / "vcan.xml"
-    inner = (
+    pytest_command = (
         # no plugins the inner run does not use (hypothesis, xdist): a third of pytest's start-up there
         f"{sys.executable} -m pytest -p no:cacheprovider -p no:hypothesispytest -p no:xdist -p no:xdist.looponfail "
-        "-v -o console_output_style=times "
-        f"-m vcan tests/vcan --junitxml={junit}"
+        "-v -o console_output_style=times -m vcan tests/vcan"
     )
+    inner = lanes_command(pytest_command, tmp_path)
     env = {
         **guest_env(os.environ),
         "VCAN_RUN_TIMEOUT": os.environ.get("VCAN_RUN_TIMEOUT", str(INNER_BUDGET_S)),
@@ -83,7 +86,9 @@ def test_vcan_suite_passes_on_a_real_kernel(tmp_path):
     except subprocess.TimeoutExpired as e:
         out = (e.stdout or b"").decode(errors="replace") if isinstance(e.stdout, bytes) else (e.stdout or "")
         done, running = inner_progress(out)
-        pytest.fail(f"scripts/vcan-run did not end within {net:.0f} s; running: {running}; finished: {done}")
+        pytest.fail(
+            f"scripts/vcan-run did not end within {net:.0f} s; running: {running or '(none)'}; finished: {done}"
+        )
     output = proc.stdout + proc.stderr
     if proc.returncode == 125 and "cannot provide vcan0 here" in output:
         pytest.skip(output.strip().splitlines()[-1])
@@ -92,12 +97,18 @@ def test_vcan_suite_passes_on_a_real_kernel(tmp_path):
     if proc.returncode == TIMED_OUT:
         finished = "\n  ".join(done or ["(none)"])
         pytest.fail(
-            f"the guest suite timed out while running {running or '(no test: start-up or teardown)'}\n"
+            f"the guest suite timed out while running {', '.join(running) or '(no test: start-up or teardown)'}\n"
             f"{' '.join(limit)}\nfinished before it:\n  {finished}\n--- output (tail)\n{output[-4000:]}"
         )
     assert proc.returncode == 0, f"running: {running}\n{output[-6000:]}"
-    suite = ET.parse(junit).getroot().find("testsuite")
-    counts = {k: int(suite.get(k)) for k in ("tests", "failures", "errors", "skipped")}
+    counts = dict.fromkeys(("tests", "failures", "errors", "skipped"), 0)
+    for lane in LANES:
+        rc, junit = tmp_path / f"{lane}.rc", tmp_path / f"{lane}.xml"
+        assert rc.exists() and junit.exists(), f"lane {lane} left no exit status or JUnit XML\n{output[-6000:]}"
+        assert rc.read_text().strip() == "0", f"lane {lane} exited {rc.read_text().strip()}\n{output[-6000:]}"
+        suite = ET.parse(junit).getroot().find("testsuite")
+        for k in counts:
+            counts[k] += int(suite.get(k))
     passed = counts["tests"] - counts["failures"] - counts["errors"] - counts["skipped"]
     assert counts["skipped"] == 0, output[-3000:]
     assert passed >= 4, output[-3000:]  # two cross-process tests, the README's two vcan blocks
@@ -125,3 +136,36 @@ def test_each_law_starts_as_a_node_process(law):
     assert proc.returncode == 0, proc.stdout + proc.stderr
     ready = re.match(r"controller (\S+) on virtual:", proc.stdout)  # the law's own name: li_zhang for li-zhang
     assert ready and ready.group(1).replace("_", "-") == law, proc.stdout + proc.stderr
+
+
+def lane_tests(*args: str) -> set[str]:
+    """The vcan tests pytest collects with ARGS (here, without vcan0, they are collected and skipped)."""
+    cmd = [sys.executable, "-m", "pytest", "-p", "no:xdist", "-q", "--collect-only", "-m", "vcan", "tests/vcan", *args]
+    proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=300, check=False)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    return {line for line in proc.stdout.splitlines() if line.startswith("tests/vcan/")}
+
+
+def test_the_lanes_split_the_guest_suite_between_them():
+    """Every vcan test runs in exactly one lane, and the README's HIL file has its lane to itself."""
+    every = lane_tests()
+    lanes = {lane: lane_tests("--vcan-lane", lane) for lane in LANES}
+    assert len(every) >= 4 and set().union(*lanes.values()) == every
+    assert sum(map(len, lanes.values())) == len(every), lanes
+    assert len(lanes[HIL_FILE_LANE]) == 1 and "test_readme_vcan" in next(iter(lanes[HIL_FILE_LANE]))
+
+
+def test_a_time_out_names_the_test_running_in_each_lane():
+    """The lanes' lines interleave; what finished and what was still running is read from them."""
+    output = (
+        "[hil-file] started tests/vcan/test_readme_vcan.py::test_vcan_block_runs_as_written[README.md:176]\n"
+        "[main] started tests/vcan/test_cross_process.py::test_rig_and_controller\n"
+        "[main] tests/vcan/test_cross_process.py::test_rig_and_controller PASSED 31.6s\n"
+        "[main] started tests/vcan/test_readme_vcan.py::test_vcan_block_runs_as_written[README.md:215]\n"
+    )
+    done, running = inner_progress(output)
+    assert done == ["[main] tests/vcan/test_cross_process.py::test_rig_and_controller PASSED 31.6s"]
+    assert running == [
+        "[hil-file] tests/vcan/test_readme_vcan.py::test_vcan_block_runs_as_written[README.md:176]",
+        "[main] tests/vcan/test_readme_vcan.py::test_vcan_block_runs_as_written[README.md:215]",
+    ]

@@ -1,4 +1,5 @@
-"""The environment the tests that boot a qemu guest (scripts/vcan-run) give it.
+"""What the tests that boot a qemu guest (scripts/vcan-run) give it: the environment, and the
+lanes the inner suite runs in.
 
 python-can imports asammdf (and with it pandas and sympy) at `import can` when it is installed,
 for its MF4 log format: about 40 s in the emulated guest. `wiprig` and `python -m controllers`
@@ -11,10 +12,21 @@ import) first on the guest's PYTHONPATH: python-can there is as where asammdf is
 from __future__ import annotations
 
 import os
+import shlex
 from collections.abc import Mapping
 from pathlib import Path
 
 GUEST_PATH = Path(__file__).resolve().parent / "vcan" / "guest_path"
+
+# The inner suite's lanes: one pytest process each (`--vcan-lane NAME`, tests/vcan/conftest.py),
+# all at once, each in a network namespace of its own with its own vcan0, so that one lane's
+# frames never reach another. A cross-process run keeps about one of the guest's two CPUs busy
+# (the rig and the node take turns), so two lanes take about the longer lane's time, not the sum.
+HIL_FILE_LANE = "hil-file"  # the README's HIL file: three rig runs, about half the guest's time
+MAIN_LANE = "main"  # every other test in tests/vcan
+LANES = (HIL_FILE_LANE, MAIN_LANE)
+# A lane's start: its own loopback and vcan0, as scripts/vcan-run's init makes them for the guest.
+NETNS_VCAN0 = "ip link set lo up && ip link add dev vcan0 type vcan && ip link set vcan0 up"
 
 
 def guest_env(env: Mapping[str, str], *passed: str) -> dict[str, str]:
@@ -23,3 +35,13 @@ def guest_env(env: Mapping[str, str], *passed: str) -> dict[str, str]:
     pythonpath = os.pathsep.join(p for p in (str(GUEST_PATH), env.get("PYTHONPATH")) if p)
     names = " ".join(n for n in (env.get("VCAN_RUN_ENV"), "PYTHONPATH", *passed) if n)
     return {**env, "PYTHONPATH": pythonpath, "VCAN_RUN_ENV": names}
+
+
+def lanes_command(pytest_command: str, out: Path) -> str:
+    """A shell command that runs PYTEST_COMMAND once per lane, all lanes at once: lane NAME leaves
+    its JUnit XML in OUT/NAME.xml and its exit status in OUT/NAME.rc, and its output lines start
+    with `[NAME] `."""
+    in_netns = shlex.quote(NETNS_VCAN0 + ' && exec "$@"')
+    lane = f'unshare -n sh -c {in_netns} lane {pytest_command} --vcan-lane "$1" --junitxml="{out}/$1.xml"'
+    runs = " ".join(f"lane {name} &" for name in LANES)
+    return f'lane() {{ {{ {lane}; echo $? > "{out}/$1.rc"; }} 2>&1 | sed -u "s/^/[$1] /"; }}; {runs} wait'

@@ -14,6 +14,7 @@ import faulthandler
 import importlib
 import signal
 import sys
+import threading
 
 from can_dbc.mf4 import import_can_without_mf4
 from rig.errors import WiprigError
@@ -46,13 +47,24 @@ def parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     return p
 
 
+def dump_stacks_on_sigusr1() -> None:
+    """`kill -USR1 <pid>` prints every thread's Python stack on the process's stderr: what a
+    wiprig that does not end (a Ctrl-C that hangs, a run that stalls) is doing, without a
+    debugger. The process's own stderr, not sys.stderr: a caller may have swapped that for an
+    object with no file descriptor (pytest's capsys), which faulthandler cannot write to.
+
+    A Python-level handler that calls faulthandler, not faulthandler's own C-level handler
+    (`faulthandler.register`): that one reads the other threads' frames while they run, without
+    the GIL, and once crashed a real-time run with SIGSEGV. This one runs in the main thread with
+    the GIL held, as soon as it is between two bytecodes or its blocking call (a sleep, a lock, a
+    socket) is interrupted by the signal; a main thread spinning inside C code would answer only
+    when it comes back."""
+    if sys.__stderr__ is not None and threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGUSR1, lambda *_: faulthandler.dump_traceback(sys.__stderr__, all_threads=True))
+
+
 def main(argv: list[str] | None = None) -> int:
-    # `kill -USR1 <pid>` prints every thread's Python stack on the process's stderr: what a
-    # wiprig that does not end (a Ctrl-C that hangs, a run that stalls) is doing, without a
-    # debugger. The process's own stderr, not sys.stderr: a caller may have swapped that for
-    # an object with no file descriptor (pytest's capsys), which faulthandler cannot write to.
-    if sys.__stderr__ is not None:
-        faulthandler.register(signal.SIGUSR1, file=sys.__stderr__, all_threads=True)
+    dump_stacks_on_sigusr1()
     import_can_without_mf4()  # a second less of start-up for every command (can_dbc/mf4.py)
     argv = sys.argv[1:] if argv is None else argv
     p = parser(argv)

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import pytest
 from readme_blocks import Block, blocks, scratch
+from vcan_guest import HIL_FILE_LANE
 
 pytestmark = pytest.mark.vcan
 
@@ -24,7 +25,20 @@ BLOCKS = blocks()
 SLOWDOWN = max(1.0, float(os.environ.get("VCAN_RUN_SLOWDOWN") or 1))
 
 
-@pytest.mark.parametrize("block", [b for b in BLOCKS if b.mode == "vcan"], ids=lambda b: b.id)
+def runs_a_pytest_file(block: Block) -> bool:
+    return any(c.split()[0].endswith("pytest") for c in block.commands())
+
+
+# The README's HIL file (three rig runs, one after another) is the longest of the guest's tests:
+# it has a lane to itself, beside the rest (tests/vcan_guest.py: LANES).
+VCAN_BLOCKS = [
+    pytest.param(b, id=b.id, marks=[pytest.mark.vcan_lane(HIL_FILE_LANE)] if runs_a_pytest_file(b) else [])
+    for b in BLOCKS
+    if b.mode == "vcan"
+]
+
+
+@pytest.mark.parametrize("block", VCAN_BLOCKS)
 def test_vcan_block_runs_as_written(block: Block, tmp_path: Path) -> None:
     folder = scratch(tmp_path, BLOCKS)
     script = "set -e\n" + "\n".join(block.commands())
