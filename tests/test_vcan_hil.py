@@ -10,7 +10,7 @@ benchmark at boot). Inside the guest python-can's optional MF4 support is kept o
 `asammdf` on PYTHONPATH, tests/vcan/guest_path): importing asammdf, which brings pandas and
 sympy, costs about 40 s in every process there, and these tests log BLF (tests/vcan_guest.py).
 In the guest the inner suite runs in two lanes side by side (the README's HIL file, and the rest),
-each on a CPU and in a network namespace with its own vcan0 (tests/vcan_guest.py: LANES); each
+each in a network namespace with its own vcan0 (tests/vcan_guest.py: LANES); each
 lane prints a line when a test starts and pytest's -v line when it ends, so a time-out names the
 tests that were running.
 """

@@ -19,10 +19,10 @@ from pathlib import Path
 GUEST_PATH = Path(__file__).resolve().parent / "vcan" / "guest_path"
 
 # The inner suite's lanes: one pytest process each (`--vcan-lane NAME`, tests/vcan/conftest.py),
-# all at once in the guest, each on a CPU and in a network namespace of its own with its own
-# vcan0, so that one lane's frames never reach another. A cross-process run keeps about one of the
-# guest's two CPUs busy (the rig and the node take turns), so two lanes take about the longer
-# lane's time, not the sum.
+# all at once in the guest, each in a network namespace of its own with its own vcan0, so that
+# one lane's frames never reach another. A cross-process run keeps about one of the guest's two
+# CPUs busy (the rig and the node take turns), so two lanes take about the longer lane's time,
+# not the sum. (Pinning lane i to CPU i was tried: no faster, over four alternated runs.)
 HIL_FILE_LANE = "hil-file"  # the README's HIL file: three rig runs, about half the guest's time
 MAIN_LANE = "main"  # every other test in tests/vcan
 LANES = (HIL_FILE_LANE, MAIN_LANE)
@@ -41,16 +41,16 @@ def guest_env(env: Mapping[str, str], *passed: str) -> dict[str, str]:
 def lanes_command(pytest_command: str, out: Path) -> str:
     """A shell command for scripts/vcan-run that runs PYTEST_COMMAND once per lane: lane NAME
     leaves its JUnit XML in OUT/NAME.xml and its exit status in OUT/NAME.rc, and its output lines
-    start with `[NAME] `. In the guest (VCAN_RUN=guest) the lanes run all at once, lane i on CPU i
-    and in a network namespace of its own; on a host with vcan0 (VCAN_RUN=native, where a network
+    start with `[NAME] `. In the guest (VCAN_RUN=guest) the lanes run all at once, each in a
+    network namespace of its own; on a host with vcan0 (VCAN_RUN=native, where a network
     namespace needs root) one after the other, on the host's vcan0."""
     in_netns = shlex.quote(NETNS_VCAN0 + ' && exec "$@"')
     run = f'{pytest_command} --vcan-lane "$1" --junitxml="{out}/$1.xml"'
-    apart = f'taskset -c "$2" unshare -n sh -c {in_netns} lane {run}'
+    apart = f"unshare -n sh -c {in_netns} lane {run}"
     lane = (
         f'lane() {{ {{ if [ "$VCAN_RUN" = guest ]; then {apart}; else {run}; fi; echo $? > "{out}/$1.rc"; }} 2>&1 '
         f'| sed -u "s/^/[$1] /"; }}'
     )
-    together = " ".join(f"lane {name} {cpu} &" for cpu, name in enumerate(LANES))
-    one_by_one = "; ".join(f"lane {name} {cpu}" for cpu, name in enumerate(LANES))
+    together = " ".join(f"lane {name} &" for name in LANES)
+    one_by_one = "; ".join(f"lane {name}" for name in LANES)
     return f'{lane}; if [ "$VCAN_RUN" = guest ]; then {together} wait; else {one_by_one}; fi'

@@ -38,7 +38,6 @@ class LaneStarts:
 
 
 def pytest_configure(config: pytest.Config) -> None:
-    config.addinivalue_line("markers", "vcan_lane(name): the guest lane the test runs in (tests/vcan_guest.py)")
     if not config.getoption("--vcan-lane"):
         return
     # A lane is a background job of a non-interactive shell, which POSIX starts with SIGINT
