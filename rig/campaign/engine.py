@@ -302,13 +302,17 @@ def _client(workers: int | None, scheduler: str | None) -> Iterator[Client]:
                 )
             yield client
         return
+    # The workers' own log is kept to CRITICAL: what goes wrong in a case comes back through its
+    # future (an error row, KilledWorker, ClusterLost), and what a worker logs at ERROR is its
+    # heartbeat to a scheduler that is closing, a race of every Ctrl-C: a traceback of 30 lines
+    # before the one-line message that says how to resume.
     cluster = LocalCluster(
         n_workers=workers or os.cpu_count() or 1,
         threads_per_worker=1,
         processes=True,
         host="127.0.0.1",
         dashboard_address="127.0.0.1:0",
-        silence_logs=logging.ERROR,
+        silence_logs=logging.CRITICAL,
     )
     with cluster, Client(cluster) as client:
         yield client
