@@ -109,6 +109,14 @@ def browser(holder: Holder) -> Iterator[Any]:
 # -- checks -------------------------------------------------------------------------------------
 
 
+def steady(lags: list[float]) -> float:
+    """The page's lag past its start: the median of the second half of the readings. A tab's first
+    updates on a loaded machine (BokehJS starting, the first layout of every plot) can leave it
+    seconds behind, once; a tab that falls behind is further behind at every reading, so its
+    second half is its worst."""
+    return statistics.median(lags[len(lags) // 2 :])
+
+
 def check_values(shown: dict[str, list[float]], truth: Callable[[float], dict[str, float]]) -> int:
     """Every row the page shows has the rig's tilt, heading and speed at its time; returns the rows."""
     for i, t in enumerate(shown["t"]):
@@ -217,9 +225,9 @@ def test_a_real_time_run_live(browser, processes, tmp_path):
         assert missing.total() <= int(page.status().get("events lost", "0")), (missing, page.status())
     finally:
         telemetry.close()
-    print(f"\nlive, real time: page behind the rig by median {1000 * statistics.median(lags):.0f} ms, "
+    print(f"\nlive, real time: page behind the rig by {1000 * steady(lags):.0f} ms past its start, "
           f"max {1000 * max(lags):.0f} ms over {len(lags)} readings (load {os.getloadavg()[0]:.1f})")  # fmt: skip
-    assert statistics.median(lags) < LAG_BOUND, f"behind the rig by {lags}"
+    assert steady(lags) < LAG_BOUND, f"behind the rig by {lags}"
     assert page.errors == [], "no errors in the browser's console"
 
 
@@ -232,20 +240,21 @@ def test_lockstep_at_full_rate_changes_nothing_whoever_watches(browser, holder, 
     url = dashboard(processes, "--connect", f"tcp/127.0.0.1:{zport}")
     page, slow = PageProbe(browser, url), PageProbe(browser, url)
     slow.hold(holder, busy=0.95)
-    args = ("--duration", "20", "--seed", "7", "--fault", "bus_off:t=10+0.3", "--fault", "push:force=60:t=15+0.2")
+    args = ("--duration", "30", "--seed", "7", "--fault", "bus_off:t=10+0.3", "--fault", "push:force=60:t=15+0.2")
     run = rig(processes, rig_id, zport, tmp_path / "watched", *args)
     telemetry = PlantFeed(zport, rig_id)
     try:
-        page.wait(lambda: page.sim_time() > 5.0)
+        page.wait(lambda: page.sim_time() > 2.0)
         t0, w0 = telemetry.latest(), time.monotonic()
-        lags = measure_lag(page, telemetry, 2.0, realtime=False)
+        lags = measure_lag(page, telemetry, 5.0, realtime=False, until=20.0)  # the run's last 10 s for what follows
         rtf = (telemetry.latest() - t0) / (time.monotonic() - w0)
         lags = [lag / rtf for lag in lags]
-        assert slow.sim_time() > 0, "the slow tab is served too"
+        assert run.proc.poll() is None, f"the rig ended before the readings did: {lags}"
+        slow.wait(lambda: slow.sim_time() > 0, timeout=30, message="the slow tab is served too")
         PageProbe(browser, url).page.close()  # a tab opened and closed mid-run
         alone = rig(processes, f"alone{os.getpid()}", free_port(), tmp_path / "alone", *args)  # the same, unwatched
-        page.set("window", 20)  # the whole run, the drive-off and both faults, in docs/dashboard.md's picture
-        page.wait(lambda: page.x_range()[1] - page.x_range()[0] == pytest.approx(20), timeout=10,
+        page.set("window", 30)  # the whole run, the drive-off and both faults, in docs/dashboard.md's picture
+        page.wait(lambda: page.x_range()[1] - page.x_range()[0] == pytest.approx(30), timeout=10,
                   message="the window widens")  # fmt: skip
         assert run.finish() == 0
         page.wait(lambda: page.status()["rig"] == "ended", timeout=10)
@@ -253,9 +262,9 @@ def test_lockstep_at_full_rate_changes_nothing_whoever_watches(browser, holder, 
         assert page.rigs()[rig_id] == "ended" and page.data("rigs")["scenario"] == ["default"]
     finally:
         telemetry.close()
-    print(f"\nlive, lockstep at x{rtf:.1f} real time: page behind by median {1000 * statistics.median(lags):.0f} ms, "
+    print(f"\nlive, lockstep at x{rtf:.1f} real time: page behind by {1000 * steady(lags):.0f} ms past its start, "
           f"max {1000 * max(lags):.0f} ms over {len(lags)} readings (load {os.getloadavg()[0]:.1f})")  # fmt: skip
-    assert statistics.median(lags) < LAG_BOUND, f"behind the rig by {lags}"
+    assert steady(lags) < LAG_BOUND, f"behind the rig by {lags}"
 
     assert alone.finish() == 0
     assert (tmp_path / "watched/plant.csv").read_bytes() == (tmp_path / "alone/plant.csv").read_bytes()

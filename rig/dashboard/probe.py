@@ -269,12 +269,15 @@ class Holder:
         self.close()
 
 
-def measure_lag(page: PageProbe, feed: PlantFeed, seconds: float, realtime: bool = True) -> list[float]:
+def measure_lag(
+    page: PageProbe, feed: PlantFeed, seconds: float, realtime: bool = True, until: float = math.inf
+) -> list[float]:
     """How far the page is behind the rig, read ten times a second for `seconds` [wall s] (once
-    for 0): in real time the rig's time now (`PlantFeed.sim_now`, which is wall seconds) minus the
-    newest sample the page has; otherwise the newest sample this process received minus the
-    page's (divide by the real-time factor for wall seconds). The rig's time is taken before
-    and after the call into the browser and the two averaged: the page is read in between."""
+    for 0) or until the rig's simulated time passes `until` (a lockstep run's speed is the
+    machine's): in real time the rig's time now (`PlantFeed.sim_now`, which is wall seconds)
+    minus the newest sample the page has; otherwise the newest sample this process received
+    minus the page's (divide by the real-time factor for wall seconds). The rig's time is taken
+    before and after the call into the browser and the two averaged: the page is read in between."""
     rig_time = feed.sim_now if realtime else feed.latest
     lags = []
     end = time.monotonic() + seconds
@@ -282,6 +285,6 @@ def measure_lag(page: PageProbe, feed: PlantFeed, seconds: float, realtime: bool
         before, t, after = rig_time(), page.last_t(), rig_time()
         if before is not None and t is not None:
             lags.append(max((before + after) / 2 - t, 0.0))
-        if time.monotonic() >= end:
+        if time.monotonic() >= end or (after is not None and after > until):
             return lags
         time.sleep(0.1)
