@@ -335,14 +335,22 @@ def test_a_record_replayed(browser, processes, record, pictures):
     page.page.get_by_text("play / ").click()
     # rig.dashboard.template's script: while playing, fewer style recalculations an update with it
     with_script = style_recalcs_per_update(page, 2.0)
-    page.page.evaluate(
-        "() => { const s = Bokeh.require('core/dom').InlineStyleSheet.prototype; s._update = s._update.unpatched }"
-    )
+    page.page.evaluate(UNPATCH)
     without = style_recalcs_per_update(page, 2.0)
-    assert with_script < without / 2, (with_script, without)
+    print(f"\nstyle recalculations an update, replay playing: {with_script:.1f} with the script, {without:.1f} without")
+    assert with_script < without / 4, (with_script, without)
     page.wait(lambda: page.sim_time() > 7.0, timeout=10, message="play moves the replay on")
     page.page.get_by_text("play / ").click()
     assert page.errors == []
+
+
+UNPATCH = """() => {
+    for (const [module, name, method] of [["core/dom", "InlineStyleSheet", "_update"],
+                                          ["models/renderers/glyph_renderer", "GlyphRendererView", "update_position"]]) {
+        const proto = Bokeh.require(module)[name].prototype
+        proto[method] = proto[method].unpatched
+    }
+}"""  # rig.dashboard.template's script undone: BokehJS as it comes
 
 
 def style_recalcs_per_update(page: PageProbe, seconds: float) -> float:

@@ -9,25 +9,38 @@ script, which leaves a stylesheet's text alone when it would be set to what it a
 8 (Chromium's `RecalcStyleCount` over the updates of a live page; docs/dashboard.md). What is
 drawn is the same: the stylesheets hold the same text either way.
 
-The script finds BokehJS's `InlineStyleSheet` through `Bokeh.require`; where a Bokeh version
-has none, it does nothing, and the page works as it would without it.
+The same script leaves a glyph renderer's positioning stylesheet alone altogether: BokehJS
+places each renderer's (empty) element over its glyphs' extent in pixels at every paint, and a
+line that streams moves that extent by a sub-pixel amount at every update, so its text is never
+the same. Nothing is drawn in those elements (a glyph is drawn on the plot's canvas), and
+without the rewrites no style recalculation is left in an update of a live page: about 10 ms of
+the tab's CPU per update less (of 60 to 80 ms; a profile of the tab, docs/dashboard.md).
+
+The script finds what it patches through `Bokeh.require`; where a Bokeh version has neither, it
+does nothing, and the page works as it would without it. Each patched method keeps the original
+as `.unpatched`, for the test that counts what the script saves.
 """
 
 from __future__ import annotations
 
 from jinja2 import Template
 
-SAME_TEXT_SCRIPT = """
+RESTYLE_LESS_SCRIPT = """
 (() => {
-  let sheet;
-  try { sheet = Bokeh.require("core/dom").InlineStyleSheet.prototype } catch (e) { return }
-  if (sheet == null || typeof sheet._update !== "function") return;
-  const update = sheet._update;
-  sheet._update = function (css) { if (this.el.textContent !== css) update.call(this, css) };
-  sheet._update.unpatched = update;  // for the test that counts what it saves
+  const patch = (module, name, method, replace) => {
+    let proto;
+    try { proto = Bokeh.require(module)[name].prototype } catch (e) { return }
+    if (proto == null || typeof proto[method] !== "function") return;
+    const original = proto[method];
+    proto[method] = replace(original);
+    proto[method].unpatched = original;
+  };
+  patch("core/dom", "InlineStyleSheet", "_update",
+        (update) => function (css) { if (this.el.textContent !== css) update.call(this, css) });
+  patch("models/renderers/glyph_renderer", "GlyphRendererView", "update_position", () => function () {});
 })();
 """
 
-PAGE = Template("{% extends base %}{% block postamble %}<script>" + SAME_TEXT_SCRIPT + "</script>{% endblock %}")
+PAGE = Template("{% extends base %}{% block postamble %}<script>" + RESTYLE_LESS_SCRIPT + "</script>{% endblock %}")
 """doc.template for every page: Bokeh's page (`base`, its file.html), the script after BokehJS
 has loaded and before the document is built."""
