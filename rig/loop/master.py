@@ -431,7 +431,10 @@ class Master:
         self.telemetry.event(t, source, name, **details)
 
     def _publish_second(self, t: float, final: bool = False) -> None:
-        """Bus and timing telemetry, once a simulated second and at the end."""
+        """Bus and timing telemetry, once a simulated second and at the end (with telemetry off,
+        nothing: a real-time step would wait for figures nobody reads)."""
+        if not self._telemetry_on:
+            return
         self.telemetry.bus(t, self.metrics.bus_snapshot(), final=final)
         wall = time.perf_counter() - self._wall0
         late = self.lateness.values

@@ -44,11 +44,8 @@ class Lateness:
         """p50, p99 and maximum [us] of the whole run, or of its `last` steps (the timing key's
         period); zeros before the first step."""
         a = np.asarray(self.values[-last:] if last else self.values) if self.values else np.zeros(1)
-        return {
-            "p50_us": float(np.percentile(a, 50) * 1e6),
-            "p99_us": float(np.percentile(a, 99) * 1e6),
-            "max_us": float(a.max() * 1e6),
-        }
+        p50, p99 = np.percentile(a, (50, 99))  # one call: it sorts once (and a real-time step waits for it)
+        return {"p50_us": float(p50 * 1e6), "p99_us": float(p99 * 1e6), "max_us": float(a.max() * 1e6)}
 
     def summary(self, step: float) -> dict[str, Any]:
         return {

@@ -91,6 +91,9 @@ class Metrics:
         self._slipping = False
         self._steps = np.empty((BLOCK, len(self.SIGNALS) + 3))  # rows (t, *SIGNALS, v_ref, theta_ref) not yet folded
         self._n_steps = 0
+        # The first block is half as long: the folds then fall half a second off the whole seconds,
+        # where the rig's bus snapshot folds the frames, and never add to that real-time step.
+        self._fold_at = BLOCK // 2
         # bus: frames not yet folded
         self._frame_t = np.empty(BLOCK)
         self._frame_bits = np.empty(BLOCK, dtype=np.int64)
@@ -123,8 +126,9 @@ class Metrics:
             theta_ref,
         )
         self._n_steps += 1
-        if self._n_steps == BLOCK:
+        if self._n_steps == self._fold_at:
             self._fold_steps()
+            self._fold_at = BLOCK
 
     def frame(
         self,
@@ -228,8 +232,9 @@ class Metrics:
 
     def bus_snapshot(self, span: float = 1.0) -> dict:
         """The bus since the previous snapshot (load over the last `span` s of closed windows), cheap
-        enough to publish every second; the docs/telemetry-schema/bus.schema.json fields."""
-        self._fold()
+        enough to publish every second; the docs/telemetry-schema/bus.schema.json fields. Only the
+        frames are folded for it: the steps' fold is work of another real-time step."""
+        self._fold_frames()
         recent = self._loads[-max(1, round(span / self.window)) :]
         last = getattr(self, "_snapshot", {"frames": 0, "errors": 0, "ids": {}})
         ids = {i: s.count for i, s in self._ids.items()}
