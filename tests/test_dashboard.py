@@ -422,7 +422,7 @@ def test_an_hour_of_telemetry_holds_no_more_than_a_window():
     assert feed.plant.rows == 360_000 and feed.plant.latest()["t"] == pytest.approx(3599.99)
     assert feed.plant.read()[1]["t"].size == CAPACITY
     assert len(feed.events.upto(math.inf)) == 1000
-    assert len(page.plots.sources["plant"].data["t"]) <= 1.6 * 100 * 10, "a window and a half of rows"
+    assert len(page.plots.sources["plant"].data["t"]) <= 1.1 * 100 * 10, "a window of rows"
     assert len(page.log.data["t"]) == 200
 
 
@@ -436,7 +436,7 @@ def test_a_lane_never_lowers_its_rollover():
     from bokeh.models import ColumnDataSource
 
     from rig.dashboard.buffers import Rolling
-    from rig.dashboard.plots import Lane
+    from rig.dashboard.plots import Lane, rollover
 
     doc, source = Document(), ColumnDataSource({"t": np.empty(0), "x": np.empty(0)})
     doc.add_root(source)
@@ -448,7 +448,7 @@ def test_a_lane_never_lowers_its_rollover():
             t += 1 / 101 if tick < 150 else 1 / 99
             buffer.append({"t": t, "x": t})
         lane.show(buffer, t, 10.0, fresh=tick == 0)
-    from_rate_now = math.ceil(buffer.rate() * 10.0) * 3 // 2 + 10
+    from_rate_now = rollover(math.ceil(buffer.rate() * 10.0))
     assert from_rate_now < rollovers[0], "the rate fell far enough to lower a rollover taken from it"
     assert rollovers == sorted(rollovers) and len(source.data["t"]) == rollovers[-1] >= 10.0 * 99
 
@@ -456,7 +456,7 @@ def test_a_lane_never_lowers_its_rollover():
 def test_the_top_view_frames_the_path_and_seldom_moves():
     """The top view's frame holds the path and the robot, at equal scales, and is kept while they
     fit it well (an auto-ranged view gets new tick labels, so a new layout, at every update): a
-    robot driving off at 1 m/s for 40 s, its path over a window and a half, reframed a few times."""
+    robot driving off at 1 m/s for 40 s, its path over a window, reframed a few times."""
     from bokeh.models import ColumnDataSource
 
     from rig.dashboard.robot import ASPECT, RobotPicture
@@ -466,7 +466,7 @@ def test_the_top_view_frames_the_path_and_seldom_moves():
     xr, yr = robot.top_view.x_range, robot.top_view.y_range
     for tick in range(400):  # ten updates a second
         x = tick / 10
-        path = (max(x - 15.0, 0.0), x, -0.01 * x, 0.0)
+        path = (max(x - 10.0, 0.0), x, -0.01 * x, 0.0)
         robot.show({"t": x, "x": x, "y": -0.01 * x}, setup, path)
         assert xr.start < path[0] and path[1] < xr.end and yr.start < path[2] and path[3] < yr.end, tick
         assert (xr.end - xr.start) / (yr.end - yr.start) == pytest.approx(ASPECT), "equal scales"

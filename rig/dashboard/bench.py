@@ -20,7 +20,7 @@ rows the browser's copy of the plant source holds at the end (and that they are 
 order: the page's stall after rollover, docs/dashboard.md).
 
 The targets (issue 16): the page within 250 ms of the rig at the p99 of the readings, in both
-halves; the browser's plant source at most a window and a half of rows. The floor beside the
+halves; the browser's plant source at most a window of rows (`plots.rollover`). The floor beside the
 lag is what the page's design allows at best: it is updated every TICK_MS, so a sample waits
 half a tick on average before it is sent. The browser and the dashboard take CPU from the rig:
 on a machine of two cores the figures say how the three share it.
@@ -41,6 +41,7 @@ from typing import Any
 import numpy as np
 
 from rig.dashboard.page import DEFAULT_WINDOW, TICK_MS
+from rig.dashboard.plots import rollover
 from rig.dashboard.probe import (
     Holder,
     PageProbe,
@@ -70,9 +71,9 @@ class DashboardPlan:
 # nothing): a reading after the rig's end would count the time since its last sample as the
 # page's lag. Before the readings come the start-up of the rig, the dashboard and the browser and
 # up to CATCH_UP_S of waiting (on a loaded machine, 60 s of run were too few for a quick bench).
-# The readings go past the page's rollover (a window and a half: 15 s) even when quick.
+# The readings go past the page's rollover (a window: 10 s) even when quick.
 DASHBOARD_FULL = DashboardPlan(run_s=300.0, settle_s=3.0, measure_s=70.0)
-DASHBOARD_QUICK = DashboardPlan(run_s=300.0, settle_s=2.0, measure_s=20.0)
+DASHBOARD_QUICK = DashboardPlan(run_s=300.0, settle_s=2.0, measure_s=12.0)
 
 
 def rss_mb(pid: int) -> float:
@@ -177,7 +178,9 @@ def run_dashboard_bench(plan: DashboardPlan, log: Any = lambda m: None) -> dict[
         if processes[-1].proc.poll() is not None:
             raise BenchError(f"the rig ended before the readings did: make run_s longer than {plan.run_s:g} s")
         rate = (len(feed.plant) - 1) / (feed.plant[-1][0] - feed.plant[0][0])
-    held_bound = math.ceil(DEFAULT_WINDOW * rate) * 3 // 2 + 11  # a window and a half (rig.dashboard.plots.Lane)
+    held_bound = (
+        rollover(math.ceil(DEFAULT_WINDOW * rate)) + 1
+    )  # a window (rig.dashboard.plots.Lane), the rate's rounding
     ordered = bool(np.all(np.diff(shown) > 0))
     lag = lag_figures(alone + beside)
     lag_beside = lag_figures(beside)

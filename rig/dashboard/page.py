@@ -254,9 +254,9 @@ class Page:
 
     @staticmethod
     def _path(feed: Feed, t_end: float, window: float) -> Extent | None:
-        """The x, y extent of the path the top view shows (the plant source's rows: a window and a
-        half), from every PATH_STRIDE-th row."""
-        _, cols = feed.plant.read(t_from=t_end - 1.5 * window, t_to=t_end, stride=PATH_STRIDE)
+        """The x, y extent of the path the top view shows (the plant source's rows: a window), from
+        every PATH_STRIDE-th row."""
+        _, cols = feed.plant.read(t_from=t_end - window, t_to=t_end, stride=PATH_STRIDE)
         x, y = cols["x"], cols["y"]
         if not len(x) or not (np.isfinite(x).all() and np.isfinite(y).all()):
             return None

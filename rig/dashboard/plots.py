@@ -37,6 +37,13 @@ INTERNALS_PER_ROW = 3
 MARKS_WINDOWS = 2  # the events marked on a time axis: those of the last two windows
 
 
+def rollover(rows: int) -> int:
+    """The rows a browser's source keeps for a window of `rows`: a window, a twentieth more and
+    ten (the rate it comes from wobbles), so that every row it holds is on screen. Each row held
+    costs the browser at every update (its glyphs' data, spatial index and mapping)."""
+    return rows + rows // 20 + 10
+
+
 @dataclass(frozen=True)
 class Line:
     column: str
@@ -107,7 +114,7 @@ def empty(columns: Sequence[str]) -> dict[str, np.ndarray]:
 
 class Lane:
     """One buffer drawn through one source: each update the rows since the last (streamed, the
-    oldest rolling out past a window and a half of rows), or the whole window again when the
+    oldest rolling out past a window of rows: `rollover`), or the whole window again when the
     page starts over (another rig, a new run, another window, a jump in a replay).
 
     The rollover never goes down while a lane streams: BokehJS does not shorten a typed-array
@@ -136,7 +143,7 @@ class Lane:
             self.source.data = dict(self.view(cols))
             return
         self._next, cols = buffer.read(since=self._next, t_to=t_end, stride=stride)
-        self._rollover = max(self._rollover, rows + rows // 2 + 10)
+        self._rollover = max(self._rollover, rollover(rows))
         if len(cols["t"]):
             self.source.stream(dict(self.view(cols)), rollover=self._rollover)
 
