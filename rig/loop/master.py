@@ -98,7 +98,8 @@ class Master:
         self.node = node
         self.telemetry = telemetry or NullTelemetry()
         self._telemetry_on = not isinstance(self.telemetry, NullTelemetry)
-        self._next_second = 1.0  # simulated time of the next bus/timing sample
+        self._next_second = 1.0  # simulated time of the next bus sample
+        self._timing_due = False  # the timing sample, due at the step after the bus sample's
         self.progress = progress
         self.db = rig_database()
         self.dt = scenario.rig.step
@@ -187,7 +188,8 @@ class Master:
             self.wall_time = time.perf_counter() - wall0
             self.faults.finish(self.plant.time)
             self._fault_events()
-            self._publish_second(self.plant.time, final=True)
+            self._publish_bus(self.plant.time, final=True)
+            self._publish_timing(self.plant.time)
             self._event(self.plant.time, "rig", "run_end", scenario=self.s.name)
             self._stop_node()
 
@@ -243,9 +245,13 @@ class Master:
         self._watch_plant(t1)
         if self._telemetry_on and self.telemetry.plant(t1, y):
             self.telemetry.inputs(t1, dict(zip(INPUTS, u, strict=True)))
+        if self._timing_due:
+            self._timing_due = False
+            self._publish_timing(t1)
         if t1 >= self._next_second - 1e-9:
             self._next_second += 1.0
-            self._publish_second(t1)
+            self._publish_bus(t1)
+            self._timing_due = self._telemetry_on
 
     def _run_realtime(self, bar: tqdm) -> None:
         policy = self.s.rig.overrun
@@ -430,12 +436,18 @@ class Master:
         self.record.event(t, source, name, **details)
         self.telemetry.event(t, source, name, **details)
 
-    def _publish_second(self, t: float, final: bool = False) -> None:
-        """Bus and timing telemetry, once a simulated second and at the end (with telemetry off,
-        nothing: a real-time step would wait for figures nobody reads)."""
+    def _publish_bus(self, t: float, final: bool = False) -> None:
+        """The bus telemetry, once a simulated second and at the end. It and the timing sample go in
+        two steps one after the other: together they were over a millisecond of one real-time step.
+        With telemetry off, nothing: a real-time step would wait for figures nobody reads."""
+        if self._telemetry_on:
+            self.telemetry.bus(t, self.metrics.bus_snapshot(), final=final)
+
+    def _publish_timing(self, t: float) -> None:
+        """The timing telemetry (real-time factor, the last second's lateness), at the step after
+        each bus sample, and at the end."""
         if not self._telemetry_on:
             return
-        self.telemetry.bus(t, self.metrics.bus_snapshot(), final=final)
         wall = time.perf_counter() - self._wall0
         late = self.lateness.values
         period = {f"lateness_{k}": v for k, v in self.lateness.percentiles(last=max(1, round(1.0 / self.dt))).items()}
