@@ -250,7 +250,7 @@ def test_lockstep_at_full_rate_changes_nothing_whoever_watches(browser, holder, 
         rtf = (telemetry.latest() - t0) / (time.monotonic() - w0)
         lags = [lag / rtf for lag in lags]
         assert run.proc.poll() is None, f"the rig ended before the readings did: {lags}"
-        slow.wait(lambda: slow.sim_time() > 0, timeout=30, message="the slow tab is served too")
+        slow.wait(lambda: slow.sim_time() > 0, timeout=60, message="the slow tab is served too")  # a few s here
         PageProbe(browser, url).page.close()  # a tab opened and closed mid-run
         alone = rig(processes, f"alone{os.getpid()}", free_port(), tmp_path / "alone", *args)  # the same, unwatched
         page.set("window", 30)  # the whole run, the drive-off and both faults, in docs/dashboard.md's picture

@@ -178,9 +178,8 @@ def run_dashboard_bench(plan: DashboardPlan, log: Any = lambda m: None) -> dict[
         if processes[-1].proc.poll() is not None:
             raise BenchError(f"the rig ended before the readings did: make run_s longer than {plan.run_s:g} s")
         rate = (len(feed.plant) - 1) / (feed.plant[-1][0] - feed.plant[0][0])
-    held_bound = (
-        rollover(math.ceil(DEFAULT_WINDOW * rate)) + 1
-    )  # a window (rig.dashboard.plots.Lane), the rate's rounding
+    # a window of rows as the page's Lane keeps it (rig.dashboard.plots.rollover), and one for the rate's rounding
+    held_bound = rollover(math.ceil(DEFAULT_WINDOW * rate)) + 1
     ordered = bool(np.all(np.diff(shown) > 0))
     lag = lag_figures(alone + beside)
     lag_beside = lag_figures(beside)
