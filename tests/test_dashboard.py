@@ -291,9 +291,16 @@ def test_two_rigs_are_listed_and_a_rig_that_starts_again_is_followed(browser, pr
     page.wait(lambda: page.rigs() == {a: "ended", b: "running"}, timeout=10, message=f"a ended: {page.rigs()}")
     ended_at = page.sim_time()
 
-    rig(processes, a, port_a, tmp_path / "a2", "--mode", "realtime", "--duration", "4")
+    run_a2 = rig(processes, a, port_a, tmp_path / "a2", "--mode", "realtime", "--duration", "4")
     page.wait(lambda: page.rigs()[a] == "running", timeout=15, message="the new run of rig a is seen")
     page.wait(lambda: 0 < page.sim_time() < ended_at - 1, timeout=15, message="and shown from its start")
+
+    # The controller's internals, live (controller/<name>): a plot of each field it publishes, the
+    # values those its record holds.
+    page.page.get_by_text("controller internals").click()
+    assert run_a2.finish() == 0
+    page.wait(lambda: page.rigs()[a] == "ended", timeout=10, message="the new run's end is shown")
+    check_internals(page, tmp_path / "a2")
     assert page.errors == []
 
 
@@ -341,7 +348,36 @@ def test_a_record_replayed(browser, processes, record, pictures):
     assert with_script < without / 4, (with_script, without)
     page.wait(lambda: page.sim_time() > 7.0, timeout=10, message="play moves the replay on")
     page.page.get_by_text("play / ").click()
+
+    # The controller's internals (controller.csv): a plot of each field, showing the record's values up to T.
+    page.page.get_by_text("controller internals").click()
+    page.set("replay-time", 6.0)
+    check_internals(page, record, until=6.0)
     assert page.errors == []
+
+
+def check_internals(page: PageProbe, folder: Path, until: float | None = None) -> None:
+    """The internals tab draws a plot of each field of the record's controller.csv, and its source
+    holds the record's values (up to `until` [s], if given: its newest row is the record's last by then)."""
+    record = RunReader(folder)
+    name, recorded = record.summary["controller"]["name"], record.controller.read()
+    fields = sorted(c for c in recorded if c != "time")
+    source = f"controller/{name}"
+    newest = None if until is None else recorded["time"][recorded["time"] <= until + 1e-9][-1]
+
+    def there() -> bool:
+        t = page.data(source)["t"] if page.drawn_plots("internal-") else []
+        return bool(t) and (newest is None or t[-1] == pytest.approx(newest, abs=1e-9))
+
+    page.wait(there, message=f"the internals tab draws its plots (at {until} s)")
+    assert page.drawn_plots("internal-") == [f"internal-{name}-{f}" for f in fields]
+    shown = page.data(source)
+    rows = {round(t, 9): i for i, t in enumerate(recorded["time"])}
+    assert len(shown["t"]) > 50
+    for k, t in enumerate(shown["t"]):
+        assert round(t, 9) in rows, f"the page's internals at {t} s, a time of no row of {folder}/controller.csv"
+        i = rows[round(t, 9)]
+        assert {f: shown[f][k] for f in fields} == pytest.approx({f: recorded[f][i] for f in fields}, abs=1e-9), t
 
 
 UNPATCH = """() => {

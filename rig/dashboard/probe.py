@@ -200,6 +200,20 @@ class PageProbe:
             [holder.url, held_ms, free_ms],
         )
 
+    def drawn_plots(self, prefix: str) -> list[str]:
+        """The names (sorted) of the plots starting with `prefix` that are on screen: a view of
+        each, laid out and visible (BokehJS hides a tab not in view with `visibility: hidden`)."""
+        return self.page.evaluate(
+            """(prefix) => { const names = [];
+                 const shown = (el) => el.getClientRects().length > 0 && getComputedStyle(el).visibility === "visible";
+                 const walk = (v) => { if (v == null) return;
+                   if (v.canvas_view && (v.model.name ?? "").startsWith(prefix) && shown(v.el)) names.push(v.model.name);
+                   for (const c of v.child_views ?? []) walk(c) };
+                 for (const v of Object.values(Bokeh.index)) walk(v);
+                 return names.sort() }""",
+            prefix,
+        )
+
     def x_range(self) -> tuple[float, float]:
         """The plots' time axis [s]."""
         return tuple(
