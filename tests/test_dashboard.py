@@ -29,9 +29,11 @@ from typing import Any
 import numpy as np
 import pytest
 from bench_run import bench_json
+from bokeh.document import Document
+from bokeh.server.callbacks import NextTickCallback
 
 from rig.dashboard.events import LOG_LENGTH, MARKED, kind
-from rig.dashboard.page import LOG_ROWS
+from rig.dashboard.page import LOG_ROWS, Page
 from rig.dashboard.probe import CHROMIUM, Holder, PageProbe, PlantFeed, WiprigProcess, free_port, measure_lag
 from rig.dashboard.probe import browser as open_browser
 from rig.record.reader import RunReader
@@ -408,6 +410,27 @@ def style_recalcs_per_update(page: PageProbe, seconds: float) -> float:
 
 
 # -- what a page holds, and bad input -------------------------------------------------------------
+
+
+def test_a_tick_held_for_the_browser_is_made_up_when_it_acknowledges():
+    """Flow control: an update waits until the browser has applied the one before; a tick that
+    found it unapplied is made up as the acknowledgement comes, not a whole tick later."""
+    doc = Document()
+    page = Page(doc, dict, "here", replay=False)
+
+    def made_up() -> list[NextTickCallback]:
+        return [c for c in doc.session_callbacks if isinstance(c, NextTickCallback)]
+
+    page.tick()
+    assert page.ticks.data["sent"] == [1]
+    page.tick()  # update 1 not acknowledged yet: nothing goes
+    assert page.ticks.data["sent"] == [1] and not made_up()
+    page.ticks.tags = [1]  # the browser's acknowledgement (ACK_JS)
+    (tick,) = made_up()
+    tick.callback()  # as the server's loop runs it, once (it then leaves the document)
+    assert page.ticks.data["sent"] == [2] and not made_up()
+    page.ticks.tags = [2]  # acknowledged before the next tick: nothing to make up
+    assert not made_up()
 
 
 def test_events_lost_on_the_way_are_counted_and_shown():

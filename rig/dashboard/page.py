@@ -12,7 +12,9 @@ open for an hour holds a window, not the hour.
 Flow control: the browser acknowledges each update once it has applied it (`ticks`, below),
 and the page sends no new one before that (or ACK_TIMEOUT): a slow tab gets fewer, larger
 updates instead of a queue that grows, and never holds up the rig or another tab, each of
-which is served on its own. The page reads its widgets (rig picked, window, tab, replay
+which is served on its own. A tick held back for an acknowledgement is made up as soon as the
+acknowledgement comes, not a whole TICK_MS later: a tab that was late once is not shown a tick
+older data for it. The page reads its widgets (rig picked, window, tab, replay
 time) and writes nothing anywhere but to its own browser: it is read-only.
 """
 
@@ -86,8 +88,11 @@ class Page:
         self._events_state = ""  # the rig's state then: its end is logged at once
         self._last_update = self._sent_at = time.monotonic()
         self._sent = 0  # updates sent; the browser acknowledges each one in `ticks.tags`
+        self._held = False  # a tick found the last update unacknowledged
+        self._doc = doc
         self.ticks = ColumnDataSource({"sent": [0]}, name="ticks", tags=[0])
         self.ticks.js_on_change("data", CustomJS(args={"ticks": self.ticks}, code=ACK_JS))
+        self.ticks.on_change("tags", self._acknowledged)
 
         self.status = StatusLine()
         self.plots = TimePlots(lambda: self._feed.setup if self._feed else RunSetup())
@@ -169,12 +174,19 @@ class Page:
         """Bring the page up to date, unless the browser has not applied the last update yet."""
         now = time.monotonic()
         acked = self.ticks.tags[0] if self.ticks.tags else 0
-        if acked != self._sent and now - self._sent_at < ACK_TIMEOUT:
+        self._held = acked != self._sent and now - self._sent_at < ACK_TIMEOUT
+        if self._held:
             return  # a slow tab: its next update brings the rows of the ticks it missed
         elapsed, self._last_update = now - self._last_update, now
         self._update(elapsed)
         self._sent, self._sent_at = self._sent + 1, now
         self.ticks.data = {"sent": [self._sent]}
+
+    def _acknowledged(self, _attr: str, _old: Any, _new: Any) -> None:
+        """The browser has applied the last update: a tick held back for it is made up now."""
+        if self._held:
+            self._held = False
+            self._doc.add_next_tick_callback(self.tick)
 
     def _update(self, elapsed: float) -> None:
         feed = self._pick(dict(self._feeds()))
