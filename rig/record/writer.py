@@ -46,7 +46,7 @@ import os
 import re
 import sys
 import time
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from contextlib import ExitStack
 from datetime import UTC, datetime
 from pathlib import Path
@@ -237,8 +237,7 @@ class RunRecord:
         self.frames += 1
 
     def _log_frame(self, msg: can.Message) -> None:
-        with self._writing_bus_log():
-            self._bus_log.on_message_received(msg)
+        self._write_bus_log(self._bus_log.on_message_received, msg)
 
     def marker(self, t: float, text: str) -> None:
         """A marker in the bus log at t (BLF: a global marker, ASC: a comment line; MF4 has none),
@@ -248,21 +247,20 @@ class RunRecord:
             self._worker.submit(self._log_marker, t, text.encode("ascii", "replace").decode())
 
     def _log_marker(self, t: float, text: str) -> None:
-        with self._writing_bus_log():
-            self._bus_log.log_event(text, t)
+        self._write_bus_log(self._bus_log.log_event, text, t)
 
     def event(self, t: float, source: str, name: str, **details: Any) -> None:
         line = {"time": t, "source": source, "name": name, "details": details}
         self._events.write((json.dumps(line, default=_jsonable) + "\n").encode(), flush=True)
         self.events += 1
 
-    @contextlib.contextmanager
-    def _writing_bus_log(self) -> Iterator[None]:
-        """A bus log write: one that fails ends the log, cut back to its last whole object."""
+    def _write_bus_log(self, write: Callable[..., None], *args: Any) -> None:
+        """A bus log write: one that fails ends the log, cut back to its last whole object. (A
+        call, not a context manager: it runs for every frame.)"""
         if self._bus_log_error is not None:
             raise self._bus_log_error
         try:
-            yield
+            write(*args)
         except OSError as e:
             self._bus_log_error = write_error(self.bus_log_path, e)
             self._abandon_bus_log()
@@ -278,8 +276,7 @@ class RunRecord:
 
     def _close_bus_log(self) -> None:
         if self._bus_log_error is None:  # else it was closed and cut when its write failed
-            with self._writing_bus_log():
-                self._bus_log.stop()  # BLF: the last container, then the header
+            self._write_bus_log(self._bus_log.stop)  # BLF: the last container, then the header
 
     def _abandon_bus_log(self) -> None:
         """Close the bus log's file without the writer's last writes, and cut it to whole objects."""
