@@ -2,7 +2,10 @@
 
 The gains are computed from the plant parameters at construction (scipy's
 discrete Riccati solver on the zero-order-hold model at the control period),
-so they follow whatever robot the scenario describes.
+so they follow whatever robot the scenario describes. scipy is imported there,
+not with the module: a rig that checks a scenario naming this law, while the
+law runs in a node of its own, never needs it (4.6 s of a rig process's 29 s
+start in the qemu guest of tests/test_vcan_hil.py).
 """
 
 from __future__ import annotations
@@ -10,7 +13,6 @@ from __future__ import annotations
 from collections.abc import Mapping
 
 import numpy as np
-from scipy.linalg import expm, solve_discrete_are
 
 from controllers.laws.linear_model import linearise
 from controllers.reference import Reference
@@ -23,6 +25,8 @@ R_DEFAULT = (0.5, 0.5)
 def zero_order_hold(A: np.ndarray, B: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
     """The exact discretisation for inputs held over each period: expm([[A, B], [0, 0]] h)
     (scipy.signal's cont2discrete does the same, at a second of import time)."""
+    from scipy.linalg import expm
+
     n, m = B.shape
     M = expm(np.block([[A, B], [np.zeros((m, n + m))]]) * h)
     return M[:n, :n], M[:n, n:]
@@ -41,6 +45,8 @@ class LQR:
         r: tuple[float, float] | None = None,
         torque_limit: float = float("inf"),
     ) -> None:
+        from scipy.linalg import solve_discrete_are
+
         Ad, Bd = zero_order_hold(*linearise(params), period)
         Q, R = np.diag(q or Q_DEFAULT), np.diag(r or R_DEFAULT)
         P = solve_discrete_are(Ad, Bd, Q, R)
