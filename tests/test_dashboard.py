@@ -34,6 +34,7 @@ from bokeh.server.callbacks import NextTickCallback
 
 from rig.dashboard.events import LOG_LENGTH, MARKED, kind
 from rig.dashboard.page import LOG_ROWS, Page
+from rig.dashboard.plots import rollover
 from rig.dashboard.probe import CHROMIUM, Holder, PageProbe, PlantFeed, WiprigProcess, free_port, measure_lag
 from rig.dashboard.probe import browser as open_browser
 from rig.record.reader import RunReader
@@ -454,14 +455,11 @@ def test_events_lost_on_the_way_are_counted_and_shown():
 def test_an_hour_of_telemetry_holds_no_more_than_a_window():
     """An hour of a rig's telemetry at its full rate through a feed and a page (no browser: the
     page's own sources): every buffer stays at its capacity, every source at about a window."""
-    from bokeh.document import Document
-
     from rig.dashboard.feed import CAPACITY
     from rig.dashboard.live import RigFeed
-    from rig.dashboard.page import Page as DashboardPage
 
     feed = RigFeed("hour")
-    page = DashboardPage(Document(), lambda: {"hour": feed}, "test", replay=False)
+    page = Page(Document(), lambda: {"hour": feed}, "test", replay=False)
     seq = {"plant": 0, "controller/lqr": 0, "events": 0}
 
     def send(key: str, t: float, **fields: Any) -> None:
@@ -490,12 +488,11 @@ def test_a_lane_never_lowers_its_rollover():
     lowered by one (the rate wobbling around 100 Hz) left the browser's newest row stale for good
     (docs/dashboard.md). Here the rate falls from 101 to under 100 Hz while a lane streams: the
     rollover it streams with stays where it was, and the source keeps a window's rows."""
-    from bokeh.document import Document
     from bokeh.document.events import ColumnsStreamedEvent
     from bokeh.models import ColumnDataSource
 
     from rig.dashboard.buffers import Rolling
-    from rig.dashboard.plots import Lane, rollover
+    from rig.dashboard.plots import Lane
 
     doc, source = Document(), ColumnDataSource({"t": np.empty(0), "x": np.empty(0)})
     doc.add_root(source)

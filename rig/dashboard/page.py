@@ -89,7 +89,6 @@ class Page:
         self._last_update = self._sent_at = time.monotonic()
         self._sent = 0  # updates sent; the browser acknowledges each one in `ticks.tags`
         self._held = False  # a tick found the last update unacknowledged
-        self._doc = doc
         self.ticks = ColumnDataSource({"sent": [0]}, name="ticks", tags=[0])
         self.ticks.js_on_change("data", CustomJS(args={"ticks": self.ticks}, code=ACK_JS))
         self.ticks.on_change("tags", self._acknowledged)
@@ -186,7 +185,7 @@ class Page:
         """The browser has applied the last update: a tick held back for it is made up now."""
         if self._held:
             self._held = False
-            self._doc.add_next_tick_callback(self.tick)
+            self.ticks.document.add_next_tick_callback(self.tick)
 
     def _update(self, elapsed: float) -> None:
         feed = self._pick(dict(self._feeds()))
