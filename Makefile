@@ -15,6 +15,10 @@ LINTED := rig controllers can_dbc tests
 # each part, e.g. `make test PYTEST_ARGS=-x`
 JOBS   ?= auto
 PYTEST_ARGS ?=
+# The serial and guest parts collect only the test files that use their mark (collecting all of
+# tests/ imports every test module, about 7 s a part): a test can only have a mark its file names.
+SERIAL_TESTS := $(shell grep -l 'mark\.serial\b' tests/test_*.py)
+GUEST_TESTS  := $(shell grep -l 'mark\.vcan_guest\b' tests/test_*.py)
 
 .PHONY: run test lint test-parallel test-serial test-guest fmu compiled clean
 .NOTPARALLEL:  # the parts of `make test` run one after the other, even under make -j
@@ -42,10 +46,10 @@ test-parallel: $(FMU) $(COMPILED)
 
 # exit status 5 (no test selected) is fine here: no test may need to run alone
 test-serial: $(FMU) $(COMPILED)
-	$(PY) -m pytest -p no:xdist -m "serial and not vcan_guest" $(PYTEST_ARGS); s=$$?; [ $$s -eq 0 ] || [ $$s -eq 5 ]
+	$(PY) -m pytest -p no:xdist -m "serial and not vcan_guest" $(PYTEST_ARGS) $(SERIAL_TESTS); s=$$?; [ $$s -eq 0 ] || [ $$s -eq 5 ]
 
 test-guest: $(FMU) $(COMPILED)
-	$(PY) -m pytest -p no:xdist -m vcan_guest $(PYTEST_ARGS)
+	$(PY) -m pytest -p no:xdist -m vcan_guest $(PYTEST_ARGS) $(GUEST_TESTS)
 
 fmu: $(FMU)
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import re
 from pathlib import Path
 
 import pytest
@@ -36,15 +37,30 @@ def _group(item: pytest.Item) -> str | None:
     return (marker.args[0] if marker.args else marker.kwargs.get("name")) if marker else None
 
 
-@pytest.hookimpl(tryfirst=True)  # before xdist reads the xdist_group markers
+# The marks of the tests that `make test` runs in parts of their own. Those parts collect only the
+# files that name the mark (Makefile: SERIAL_TESTS, GUEST_TESTS), so a file must name it.
+ALONE_MARKS = ("serial", "vcan_guest")
+
+
+def _alone(item: pytest.Item) -> bool:
+    """Whether `item` runs in a part of its own; an error if its file does not name its mark
+    (`make test` would never run it: the parallel part leaves it out, and its own part skips the file)."""
+    marks = [m for m in ALONE_MARKS if item.get_closest_marker(m)]
+    for mark in marks:
+        if not re.search(rf"mark\.{mark}\b", item.path.read_text()):
+            raise pytest.UsageError(f"{item.nodeid}: marked {mark}, but its file does not say `mark.{mark}`")
+    return bool(marks)
+
+
+@pytest.hookimpl(tryfirst=True)  # before xdist reads the xdist_group markers, and before -m deselects
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     """`make test` runs the `serial` and `vcan_guest` tests in parts of their own; a plain
     `pytest -n N` does not, so there they at least never run beside each other (one worker).
     In a parallel run the long groups come first (LONG_GROUPS), the rest in collection order."""
+    alone = [item for item in items if _alone(item)]
     if not os.environ.get("PYTEST_XDIST_WORKER"):
         return
-    for item in items:
-        if item.get_closest_marker("serial") or item.get_closest_marker("vcan_guest"):
-            item.add_marker(pytest.mark.xdist_group("alone"), append=False)
+    for item in alone:
+        item.add_marker(pytest.mark.xdist_group("alone"), append=False)
     rank = {group: i for i, group in enumerate(LONG_GROUPS)}
     items.sort(key=lambda item: rank.get(_group(item) or "", len(rank)))

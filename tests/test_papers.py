@@ -1,8 +1,8 @@
 """The two papers' simulations on the rig over CAN: rig/scenario/library/li-zhang-2010*.toml and dao-2019*.toml.
 
 Every run here is a full rig run (plant FMU, emulated IMU and drives, the controller node on
-the in-process CAN bus), checked from its record (plant.csv, controller.csv,
-report.png) as a user of `wiprig run` would. docs/papers.md has the readings behind the
+the in-process CAN bus), checked from its record (plant.csv, controller.csv, and report.png
+in the two tests that read it) as a user of `wiprig run` would. docs/papers.md has the readings behind the
 scenarios and the numbers these bounds were set from; each bound says what it stands for.
 """
 
@@ -75,9 +75,10 @@ class Run:
         )
 
 
-def rig_run(tmp_path: Path, name: str, *overrides: str, folder: str = "run") -> Run:
+def rig_run(tmp_path: Path, name: str, *overrides: str, folder: str = "run", report: bool = False) -> Run:
+    """One run's record; report.png only when `report` (drawing it is most of a short run's time)."""
     scenario = load_scenario(name, ["rig.telemetry=false", *overrides])
-    result = run_scenario(scenario, out=tmp_path / folder)
+    result = run_scenario(scenario, out=tmp_path / folder, report=report)
     assert result.completed, result.summary.get("error")
     return Run(result.folder, scenario, result.summary)
 
@@ -126,7 +127,7 @@ def assert_li_zhang_tracks(run: Run, t_end: float) -> None:
 def test_li_zhang_paper_scenario(tmp_path: Path, name: str, profile: str) -> None:
     """Section 6 with 5 % noise and the paper's sin t / cos t disturbances, 20 s as the paper's
     figures; on CiA 402 drives too (their 20 N m: 2000 per mille of a 10 N m rated torque)."""
-    run = rig_run(tmp_path, name, f"drives.profile={profile}")
+    run = rig_run(tmp_path, name, f"drives.profile={profile}", report=True)
     assert run.scenario.imu.noise_ratio == 0.05 and len(run.scenario.disturbance) == 5
     assert_li_zhang_tracks(run, 20.0)
     assert abs(run.heading_error[0]) == pytest.approx(0.2, abs=1e-9), (
@@ -213,7 +214,7 @@ def test_dao_paper_scenario(tmp_path: Path, case: str) -> None:
     """Table IV's start (0.5 rad heading, 0.8 rad tilt at 0.2 rad/s, 1.5 m from the goal): heading in
     5 s and position in 10 s as asked; the tilt in the time stated per tuning above."""
     name, overrides, t_tilt = DAO_CASES[case]
-    run = rig_run(tmp_path, name, "rig.duration=12.0", *overrides)
+    run = rig_run(tmp_path, name, "rig.duration=12.0", *overrides, report=True)
     # the references start at theta_d = 0 and s_d = -1.3 m (reference.theta_0, reference.s_0)
     assert run.position_error[0] == pytest.approx(1.5, abs=1e-3) and run.heading_error[0] == pytest.approx(
         0.5, abs=1e-3

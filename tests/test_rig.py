@@ -53,7 +53,7 @@ def decode_log(folder: Path) -> tuple[cantools.database.Database, list[tuple[flo
 @pytest.fixture(scope="module")
 def default_run(tmp_path_factory, plant_fmu2) -> Path:
     out = tmp_path_factory.mktemp("rig") / "default"
-    result = run_scenario(load_scenario("default", ["rig.duration=60"]), out=out)
+    result = run_scenario(load_scenario("default", ["rig.duration=60"]), out=out, report=False)
     assert result.completed, result.summary
     return out
 
@@ -120,7 +120,7 @@ def test_tilt_step_is_recovered(tmp_path, plant_fmu2):
         "default",
         ["rig.duration=6", "reference.steps=[]", "disturbance=[]", "reference.tilt_step={t = 1.0, alpha = 0.05}"],
     )
-    r = run_scenario(s, out=tmp_path / "tilt")
+    r = run_scenario(s, out=tmp_path / "tilt", report=False)
     plant = read_plant(r.folder)
     after = plant["time"] > 1.0
     assert np.max(np.abs(plant["alpha"][after])) > 0.05, "the push must tilt the body"
@@ -130,7 +130,7 @@ def test_tilt_step_is_recovered(tmp_path, plant_fmu2):
 
 def test_watchdog_drops_the_drives_to_idle_and_the_robot_falls_when_commands_stop(tmp_path, plant_fmu2):
     s = load_scenario("default", ["rig.duration=8", "controller.stop_sending_at=3.0"])
-    r = run_scenario(s, out=tmp_path / "watchdog")
+    r = run_scenario(s, out=tmp_path / "watchdog", report=False)
     assert r.completed, "a fall is a result, not a failed run"
     assert r.summary["metrics"]["fell"] and r.summary["metrics"]["fall_time"] > 3.0
     assert r.summary["faults"]["watchdog"] == 2
@@ -192,7 +192,7 @@ def run_with_external(tmp_path: Path, name: str, overrides: list[str], **node_kw
     thread = threading.Thread(target=external_node, args=(bus, stop), kwargs=node_kw, daemon=True)
     thread.start()
     try:
-        r = run_scenario(s, out=tmp_path / name)
+        r = run_scenario(s, out=tmp_path / name, report=False)
     finally:
         stop.set()
         thread.join()
@@ -225,8 +225,8 @@ def test_bad_frames_are_counted_and_the_run_completes(tmp_path, plant_fmu2):
 
 def test_same_seed_same_run(tmp_path, plant_fmu2):
     s = load_scenario("default", ["rig.duration=5", "rig.seed=7"])
-    a = run_scenario(s, out=tmp_path / "a")
-    b = run_scenario(s, out=tmp_path / "b")
+    a = run_scenario(s, out=tmp_path / "a", report=False)
+    b = run_scenario(s, out=tmp_path / "b", report=False)
     assert (a.folder / "plant.csv").read_bytes() == (b.folder / "plant.csv").read_bytes()
     frames = [
         [(m.timestamp, m.arbitration_id, bytes(m.data)) for m in can.BLFReader(str(r.folder / "bus.blf"))]
@@ -236,7 +236,7 @@ def test_same_seed_same_run(tmp_path, plant_fmu2):
     wall_clock = {"wall_time", "real_time_factor", "started_utc", "folder", "telemetry"}
     sa, sb = ({k: v for k, v in r.summary.items() if k not in wall_clock} for r in (a, b))
     assert sa == sb
-    c = run_scenario(load_scenario("default", ["rig.duration=5", "rig.seed=8"]), out=tmp_path / "c")
+    c = run_scenario(load_scenario("default", ["rig.duration=5", "rig.seed=8"]), out=tmp_path / "c", report=False)
     assert (c.folder / "plant.csv").read_bytes() != (a.folder / "plant.csv").read_bytes(), "the seed matters"
 
 
@@ -273,7 +273,7 @@ def test_the_in_process_buses_give_byte_identical_records(tmp_path, plant_fmu2):
 
 def test_realtime_mode_holds_its_step_rate(tmp_path, plant_fmu2):
     s = load_scenario("default", ["rig.mode='realtime'", "rig.duration=10"])
-    r = run_scenario(s, out=tmp_path / "rt")
+    r = run_scenario(s, out=tmp_path / "rt", report=False)
     rt = r.summary["realtime"]
     assert r.completed and not r.summary["metrics"]["fell"]
     assert rt["steps"] == 10_000 and rt["skipped_steps"] == 0

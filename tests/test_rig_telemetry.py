@@ -151,7 +151,9 @@ SLOW_SUBSCRIBER = textwrap.dedent("""
 def test_telemetry_changes_nothing_about_the_run(plant_fmu2, tmp_path):
     s = load_scenario("default", ["rig.duration=4", "rig.seed=3"])
     off = run_scenario(
-        load_scenario("default", ["rig.duration=4", "rig.seed=3", "rig.telemetry=false"]), out=tmp_path / "off"
+        load_scenario("default", ["rig.duration=4", "rig.seed=3", "rig.telemetry=false"]),
+        out=tmp_path / "off",
+        report=False,
     )
     slow_ep = f"tcp/127.0.0.1:{BASE_PORT + 20}"
     slow = subprocess.Popen([sys.executable, "-c", SLOW_SUBSCRIBER, slow_ep], stdout=subprocess.PIPE, text=True)
@@ -162,7 +164,9 @@ def test_telemetry_changes_nothing_about_the_run(plant_fmu2, tmp_path):
             "slow-subscriber": TelemetryConfig(listen=[f"tcp/127.0.0.1:{BASE_PORT + 22}"], connect=[slow_ep]),
             "unreachable-router": TelemetryConfig(listen=[], connect=[f"tcp/127.0.0.1:{BASE_PORT + 23}"]),
         }
-        results = {name: run_scenario(s, out=tmp_path / name, telemetry=cfg) for name, cfg in configs.items()}
+        results = {
+            name: run_scenario(s, out=tmp_path / name, telemetry=cfg, report=False) for name, cfg in configs.items()
+        }
     finally:
         slow.kill()
         slow.wait()

@@ -203,15 +203,22 @@ def peer(scenario: Scenario) -> float:
 
 
 def rig_run(
-    scenario: Scenario, must_stay_up: bool = True, controller: str | None = None, sample_steps: bool = False
+    scenario: Scenario,
+    must_stay_up: bool = True,
+    controller: str | None = None,
+    sample_steps: bool = False,
+    report: bool = False,
 ) -> dict[str, Any]:
-    """C (and D, E, F): one run_scenario into a temporary folder; its summary, and the call's wall
-    and CPU time (CPU well below wall means the machine was busy with something else). A fall
-    changes the work a run does, so it is an error unless `must_stay_up` is False. `controller`
-    and `sample_steps` go to run_scenario."""
+    """C (and D, E, F): one run_scenario into a temporary folder, report.png only if `report` (a
+    plot drawn after the run, not the rig's loop); its summary, and the call's wall and CPU time
+    (CPU well below wall means the machine was busy with something else). A fall
+    changes the work a run does, so it is an error unless `must_stay_up` is False. `controller`,
+    `sample_steps` and `report` go to run_scenario."""
     with tempfile.TemporaryDirectory(prefix="wiprig-bench-") as d:
         wall0, cpu0 = time.perf_counter(), time.process_time()
-        result = run_scenario(scenario, out=Path(d) / "run", controller=controller, sample_steps=sample_steps)
+        result = run_scenario(
+            scenario, out=Path(d) / "run", controller=controller, report=report, sample_steps=sample_steps
+        )
         wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
     if not result.completed:
         raise BenchError(
@@ -274,8 +281,9 @@ def bus_floor(scenario: Scenario, per_id: dict[str, dict[str, Any]], interface: 
 def scale_child(sim_s: float) -> None:
     """F, in a fresh process: one lockstep run of `sim_s` seconds, printed as one JSON line with
     this process's peak RSS, so the figure is that run's and nothing else's. The call's CPU time
-    is there too: on a busy machine it, not the wall time, shows whether the cost is linear."""
-    summary = rig_run(load_scenario("default", [TELEMETRY_OFF, f"rig.duration={sim_s}"]))
+    is there too: on a busy machine it, not the wall time, shows whether the cost is linear. The
+    run is the whole of `wiprig run`'s, report.png included: the report's memory is the run's too."""
+    summary = rig_run(load_scenario("default", [TELEMETRY_OFF, f"rig.duration={sim_s}"]), report=True)
     peak_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # KiB on Linux
     print(
         json.dumps(
