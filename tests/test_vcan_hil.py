@@ -61,9 +61,10 @@ def inner_progress(output: str) -> tuple[list[str], list[str]]:
 @pytest.mark.vcan_guest
 def test_vcan_suite_passes_on_a_real_kernel(tmp_path):
     pytest_command = (
-        # no plugins the inner run does not use (hypothesis, xdist): a third of pytest's start-up there
+        # no plugins the inner run does not use (hypothesis, xdist, the rig's own: the README's pytest
+        # file loads that itself): a third of pytest's start-up there; each lane adds its path
         f"{sys.executable} -m pytest -p no:cacheprovider -p no:hypothesispytest -p no:xdist -p no:xdist.looponfail "
-        "-v -o console_output_style=times -m vcan tests/vcan"
+        "-p no:wiprig -v -o console_output_style=times -m vcan"
     )
     inner = lanes_command(pytest_command, tmp_path)
     env = {
@@ -139,18 +140,19 @@ def test_each_law_starts_as_a_node_process(law):
     assert ready and ready.group(1).replace("_", "-") == law, proc.stdout + proc.stderr
 
 
-def lane_tests(*args: str) -> set[str]:
-    """The vcan tests pytest collects with ARGS (here, without vcan0, they are collected and skipped)."""
-    cmd = [sys.executable, "-m", "pytest", "-p", "no:xdist", "-q", "--collect-only", "-m", "vcan", "tests/vcan", *args]
+def lane_tests(path: str, *args: str) -> set[str]:
+    """The vcan tests pytest collects in PATH with ARGS (here, without vcan0, they are collected and skipped)."""
+    cmd = [sys.executable, "-m", "pytest", "-p", "no:xdist", "-q", "--collect-only", "-m", "vcan", path, *args]
     proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=300, check=False)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     return {line for line in proc.stdout.splitlines() if line.startswith("tests/vcan/")}
 
 
 def test_the_lanes_split_the_guest_suite_between_them():
-    """Every vcan test runs in exactly one lane, and the README's HIL file has its lane to itself."""
-    every = lane_tests()
-    lanes = {lane: lane_tests("--vcan-lane", lane) for lane in LANES}
+    """Every vcan test runs in exactly one lane (each on its own path), and the README's HIL file
+    has its lane to itself."""
+    every = lane_tests("tests/vcan")
+    lanes = {lane: lane_tests(path, "--vcan-lane", lane) for lane, path in LANES.items()}
     assert len(every) >= 4 and set().union(*lanes.values()) == every
     assert sum(map(len, lanes.values())) == len(every), lanes
     assert len(lanes[HIL_FILE_LANE]) == 1 and "test_readme_vcan" in next(iter(lanes[HIL_FILE_LANE]))

@@ -25,7 +25,9 @@ GUEST_PATH = Path(__file__).resolve().parent / "vcan" / "guest_path"
 # not the sum. (Pinning lane i to CPU i was tried: no faster, over four alternated runs.)
 HIL_FILE_LANE = "hil-file"  # the README's HIL file: three rig runs, about half the guest's time
 MAIN_LANE = "main"  # every other test in tests/vcan
-LANES = (HIL_FILE_LANE, MAIN_LANE)
+# Each lane's pytest collects only its path: the HIL-file lane's test is in the README's file, and
+# importing the other files (the rig, for the cross-process tests) would cost it about 14 s there.
+LANES = {HIL_FILE_LANE: "tests/vcan/test_readme_vcan.py", MAIN_LANE: "tests/vcan"}
 # A lane's start: its own loopback and vcan0, as scripts/vcan-run's init makes them for the guest.
 NETNS_VCAN0 = "ip link set lo up && ip link add dev vcan0 type vcan && ip link set vcan0 up"
 
@@ -39,18 +41,18 @@ def guest_env(env: Mapping[str, str], *passed: str) -> dict[str, str]:
 
 
 def lanes_command(pytest_command: str, out: Path) -> str:
-    """A shell command for scripts/vcan-run that runs PYTEST_COMMAND once per lane: lane NAME
-    leaves its JUnit XML in OUT/NAME.xml and its exit status in OUT/NAME.rc, and its output lines
-    start with `[NAME] `. In the guest (VCAN_RUN=guest) the lanes run all at once, each in a
+    """A shell command for scripts/vcan-run that runs PYTEST_COMMAND once per lane, on the lane's
+    path (LANES): lane NAME leaves its JUnit XML in OUT/NAME.xml and its exit status in
+    OUT/NAME.rc, and its output lines start with `[NAME] `. In the guest (VCAN_RUN=guest) the lanes run all at once, each in a
     network namespace of its own; on a host with vcan0 (VCAN_RUN=native, where a network
     namespace needs root) one after the other, on the host's vcan0."""
     in_netns = shlex.quote(NETNS_VCAN0 + ' && exec "$@"')
-    run = f'{pytest_command} --vcan-lane "$1" --junitxml="{out}/$1.xml"'
+    run = f'{pytest_command} --vcan-lane "$1" --junitxml="{out}/$1.xml" "$2"'
     apart = f"unshare -n sh -c {in_netns} lane {run}"
     lane = (
         f'lane() {{ {{ if [ "$VCAN_RUN" = guest ]; then {apart}; else {run}; fi; echo $? > "{out}/$1.rc"; }} 2>&1 '
         f'| sed -u "s/^/[$1] /"; }}'
     )
-    together = " ".join(f"lane {name} &" for name in LANES)
-    one_by_one = "; ".join(f"lane {name}" for name in LANES)
+    together = " ".join(f"lane {name} {shlex.quote(path)} &" for name, path in LANES.items())
+    one_by_one = "; ".join(f"lane {name} {shlex.quote(path)}" for name, path in LANES.items())
     return f'{lane}; if [ "$VCAN_RUN" = guest ]; then {together} wait; else {one_by_one}; fi'
