@@ -25,7 +25,16 @@ import pytest
 from bench_run import bench_json
 from readme_blocks import ROOT, blocks
 
-from rig.campaign import CampaignError, case_seed, cases, design_points, grid_levels, load_campaign, run_campaign
+from rig.campaign import (
+    CampaignError,
+    case_seed,
+    cases,
+    design_points,
+    grid_levels,
+    load_campaign,
+    run_campaign,
+    runner,
+)
 from rig.cli import main
 
 pytestmark = pytest.mark.xdist_group("campaign")
@@ -186,6 +195,25 @@ def test_an_existing_dask_cluster_on_loopback(campaign_file: Path, uninterrupted
             p.terminate()
         for p in processes:
             p.wait(timeout=60)
+
+
+def test_a_local_worker_starts_without_mf4_support_and_loads_it_when_asked() -> None:
+    """A worker is a rig process: it starts with python-can's MF4 support out (rig.campaign.preload;
+    asammdf brings pandas and sympy: a second and 100 MB a worker), and a record that asks for
+    an MF4 log loads it (can_dbc.mf4.load_mf4)."""
+
+    def modules(item: str) -> tuple[bool, ...]:  # a closure: Dask sends it by value, importing nothing of this file
+        import sys
+
+        from can_dbc.mf4 import load_mf4
+
+        before = tuple(name in sys.modules for name in ("can", "asammdf", "pandas"))
+        load_mf4()
+        return (*before, sys.modules["can.io.mf4"].asammdf is not None)
+
+    with runner(workers=1) as run_map:
+        [(_, result)] = list(run_map(modules, ["worker"], lambda item, why: why))
+    assert result == (True, False, False, True), result
 
 
 def _wiprig_campaign(*args: str | Path) -> subprocess.Popen:

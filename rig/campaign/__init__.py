@@ -10,6 +10,7 @@ OUT/results.parquet.
 - `design.py`: the cases (`cases`, `Case`), their seeds and keys, every case resolved and
   checked by the scenario layer and the FMU before any runs;
 - `engine.py`: the runs on Dask (`run_campaign`, `run_case`), why Dask and how it is set up;
+- `preload.py`: what each worker runs as it starts (python-can without MF4 until a case asks);
 - `results.py`: the table (`columns`, `read_table`), streamed as the cases finish;
 - `stats.py`: Wilson's interval for P(fall), quantiles, P(fall) binned along a key;
 - `report.py`: OUT/campaign.md and OUT/campaign.png (`report`): which parameter breaks which

@@ -14,6 +14,8 @@ The choices, each for a reason:
   HTTP server (`dashboard_address="127.0.0.1:0"`: Dask's default ":8787" means every
   interface). A cluster reachable from other machines is one its user starts on purpose
   (README, "Campaigns"); `scheduler=` joins it, with a short connect timeout.
+- Workers start with python-can's MF4 support left out (`preload=[PRELOAD]`, rig.campaign.preload):
+  a second and 100 MB less of every worker, for a log format a case loads when it asks for it.
 - Each case on its own in-process bus, channel `campaign-<key>-bus`: a worker given
   several threads (`dask worker --nthreads 4`) runs cases side by side in one process, where
   two in-process buses of one channel would be one bus. Telemetry is off (no Zenoh session at all).
@@ -67,6 +69,9 @@ from rig.tools.compare import Item, Result, RunMap, in_order, on_own_bus, run_an
 Keep = Literal["failed", "all", "none"]
 CONNECT_TIMEOUT = 5.0  # [s] to reach a scheduler given by address: an unreachable one is an error, not a hang
 POLL_S = 0.05  # [s] between looks for a finished case (and for Ctrl-C) while none is ready
+# What each local worker runs as it starts, given by its path: by its name, Dask would import this
+# package first, and python-can with it.
+PRELOAD = str(Path(__file__).with_name("preload.py"))
 
 
 class Tally(NamedTuple):
@@ -313,6 +318,7 @@ def _client(workers: int | None, scheduler: str | None) -> Iterator[Client]:
         host="127.0.0.1",
         dashboard_address="127.0.0.1:0",
         silence_logs=logging.CRITICAL,
+        preload=[PRELOAD],
     )
     with cluster, Client(cluster) as client:
         yield client
