@@ -17,8 +17,8 @@ JOBS   ?= auto
 PYTEST_ARGS ?=
 # The serial and guest parts collect only the test files that use their mark (collecting all of
 # tests/ imports every test module, about 7 s a part): a test can only have a mark its file names.
-SERIAL_TESTS := $(shell grep -l 'mark\.serial\b' tests/test_*.py)
-GUEST_TESTS  := $(shell grep -l 'mark\.vcan_guest\b' tests/test_*.py)
+SERIAL_TESTS := $(shell grep -rl --include='test_*.py' 'mark\.serial\b' tests)
+GUEST_TESTS  := $(shell grep -rl --include='test_*.py' 'mark\.vcan_guest\b' tests)
 
 .PHONY: run test lint test-parallel test-serial test-guest fmu compiled clean
 .NOTPARALLEL:  # the parts of `make test` run one after the other, even under make -j
